@@ -1,0 +1,33 @@
+"""Kinematics of the reach truck, the camera on its inner mast and the carried pallet.
+
+Pure numpy: no simulator, no files. See :mod:`palletrack.kinematics.se3` for the
+transform convention and :mod:`palletrack.kinematics.truck` for the chain.
+"""
+
+from . import se3
+from .box import OrientedBox
+from .camera import CameraIntrinsics
+from .truck import (
+    ForkState,
+    MastMapping,
+    PalletGeometry,
+    TruckGeometry,
+    TruckKinematics,
+    camera_rotation,
+    make_camera,
+    make_kinematics,
+)
+
+__all__ = [
+    "se3",
+    "OrientedBox",
+    "CameraIntrinsics",
+    "ForkState",
+    "MastMapping",
+    "PalletGeometry",
+    "TruckGeometry",
+    "TruckKinematics",
+    "camera_rotation",
+    "make_camera",
+    "make_kinematics",
+]
