@@ -201,12 +201,17 @@ class ControllerConfig(_Model):
         return math.radians(self.max_roll_deg)
 
 
+class SimConfig(_Model):
+    """Dynamics simulation (MuJoCo adapter) settings."""
+
+
 class Config(_Model):
     truck: TruckConfig
     camera: CameraConfig
     pallet: PalletConfig
     tracker: TrackerConfig
     controller: ControllerConfig
+    sim: SimConfig
 
     @model_validator(mode="after")
     def _cross(self) -> "Config":

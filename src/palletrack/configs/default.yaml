@@ -61,3 +61,5 @@ controller:
   stale_timeout_s: 0.5
   max_roll_deg: 2.0
   timeout_s: 120.0
+
+sim: {}

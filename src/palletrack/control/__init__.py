@@ -1,0 +1,5 @@
+"""Unloading control (pure core)."""
+
+from .command import ForkCommand, Phase
+
+__all__ = ["ForkCommand", "Phase"]

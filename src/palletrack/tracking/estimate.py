@@ -1,0 +1,47 @@
+"""What the tracker returns for one frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["TrackingEstimate"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingEstimate:
+    """One frame's pallet estimate (SI units, radians).
+
+    ``valid`` is False when the frame cannot give a trustworthy estimate; ``reason`` then
+    says why and the numeric fields must not be used (they are NaN where unknown).
+
+    - ``relative_tilt``: pallet pitch relative to the fork (what the controller drives to 0),
+      with the tilt sign convention (positive: the pallet's far end is lower than the fork's
+      line would put it).
+    - ``pallet_tilt_change``: pallet pitch change in frame o since ``start``.
+    - ``height_offset``: how far the pallet sits above where the fork would carry it (m);
+      about 0 while carried, grows once the pallet rests and the fork keeps going down.
+    - ``relative_roll``: pallet roll relative to the fork.
+    - ``T_C_correction``: 4x4 rigid motion in the camera frame that takes the predicted
+      reference onto the measured pallet.
+    """
+
+    valid: bool
+    reason: str | None = None
+    relative_tilt: float = float("nan")
+    pallet_tilt_change: float = float("nan")
+    height_offset: float = float("nan")
+    relative_roll: float = float("nan")
+    T_C_correction: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    fitness: float = float("nan")
+    inlier_rmse: float = float("nan")
+    iterations: int = 0
+    converged: bool = False
+    num_reference: int = 0
+    num_measured: int = 0
+    elapsed_s: float = 0.0
+
+    @classmethod
+    def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":
+        return cls(valid=False, reason=reason, **kwargs)
