@@ -187,9 +187,18 @@ class ControllerConfig(_Model):
     withdraw_speed_m_s: float = PosFloat
     withdraw_kp: float = PosFloat
     clear_margin_m: float = NonNegFloat
+    release_extra_descent_m: float = NonNegFloat
+    max_descent_m: float = PosFloat
+    stall_timeout_s: float = PosFloat
+    stall_min_motion_m: float = PosFloat
+    alternate_tilt_and_height: bool = False
+    tilt_settle_deg: float = PosFloat
     max_invalid_frames: int = Field(ge=1)
     stale_timeout_s: float = PosFloat
+    camera_timeout_s: float = PosFloat
     max_roll_deg: float = PosFloat
+    witness_height_m: float = PosFloat
+    witness_timeout_s: float = PosFloat
     timeout_s: float = PosFloat
 
     @property
@@ -199,6 +208,10 @@ class ControllerConfig(_Model):
     @property
     def max_roll(self) -> float:
         return math.radians(self.max_roll_deg)
+
+    @property
+    def tilt_settle(self) -> float:
+        return math.radians(self.tilt_settle_deg)
 
 
 class SimConfig(_Model):

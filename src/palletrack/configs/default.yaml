@@ -54,12 +54,21 @@ tracker:
 controller:
   tilt_threshold_deg: 0.25      # |pallet - fork angle| above this: re-aim the tilt
   lower_speed_m_s: 0.05
-  withdraw_speed_m_s: 0.10
+  withdraw_speed_m_s: 0.10      # truck reverses at this constant speed
   withdraw_kp: 2.0              # 1/s, height error to lift velocity during withdrawal
   clear_margin_m: 0.10          # tips past the pallet's near face by this: done
-  max_invalid_frames: 5
-  stale_timeout_s: 0.5
-  max_roll_deg: 2.0
+  release_extra_descent_m: 0.015  # keep lowering this far after the limit switch turns off
+  max_descent_m: 0.40           # lowered this far with the switch still on: halt
+  stall_timeout_s: 3.0          # commanded down, fork moved < stall_min_motion_m in this time,
+  stall_min_motion_m: 0.003     #   switch still on: halt (the chain cannot push the fork down)
+  alternate_tilt_and_height: false  # hold the lift while the tilt moves (staircase)
+  tilt_settle_deg: 0.1          # tilt within this of its reference counts as settled
+  max_invalid_frames: 5         # consecutive invalid tracking frames before a halt
+  stale_timeout_s: 0.5          # no truck state for this long: halt
+  camera_timeout_s: 1.0         # no camera frame for this long while tracking is needed: halt
+  max_roll_deg: 2.0             # |pallet - fork roll| beyond this: halt (the fork cannot roll)
+  witness_height_m: 0.03        # tracker says the pallet rests this far above the fork...
+  witness_timeout_s: 1.5        # ...while the switch says loaded, for this long: halt
   timeout_s: 120.0
 
 sim: {}

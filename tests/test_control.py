@@ -1,0 +1,288 @@
+"""The unloading controller against a scripted fake truck (no MuJoCo)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fake_truck import FakeTracker, FakeWorld, run
+from palletrack.config import load_config
+from palletrack.control import ForkCommand, Phase
+from palletrack.control.controller import ControllerParams, NoTiltControl, UnloadController
+from palletrack.kinematics import ForkState, make_kinematics
+from palletrack.tracking import TrackingEstimate
+
+DEG = math.pi / 180
+KIN = make_kinematics(load_config())
+THRESHOLD = 0.25 * DEG
+
+
+def make(world, cls=UnloadController, **params):
+    tracker = FakeTracker(world)
+    return cls(ControllerParams(**params), KIN, tracker), tracker
+
+
+def est(rel_deg=0.0, valid=True, roll_deg=0.0, height=0.0, reason=None):
+    return TrackingEstimate(
+        valid=valid,
+        reason=reason,
+        relative_tilt=rel_deg * DEG,
+        relative_roll=roll_deg * DEG,
+        height_offset=height,
+        pallet_tilt_change=0.0,
+    )
+
+
+CLOUD = np.zeros((1, 3))
+
+
+def state(h=1.1, tilt=0.0, switch=True, odo=0.0, stamp=None):
+    return ForkState(reach=0.0, fork_height=h, tilt=tilt, limit_switch=switch, odometry=odo, stamp=stamp)
+
+
+# --- the threshold rule ---------------------------------------------------------------
+@pytest.mark.parametrize("rel_deg, expect_change", [(0.2, False), (-0.24, False), (0.3, True), (-1.5, True)])
+def test_tilt_reference_moves_only_beyond_threshold(rel_deg, expect_change):
+    ctl, tracker = make(FakeWorld(0.0))
+    ctl.step(0.0, state(tilt=1.0 * DEG), CLOUD)  # starts tracking
+    tracker.override = [est(rel_deg)]
+    cmd = ctl.step(0.02, state(tilt=1.0 * DEG), CLOUD)
+    assert cmd.phase is Phase.LOWERING
+    assert cmd.lift_velocity < 0
+    if expect_change:
+        # the paper's rule: measured tilt + relative tilt (not the previous reference + ...)
+        assert cmd.tilt_reference == pytest.approx(1.0 * DEG + rel_deg * DEG)
+    else:
+        assert cmd.tilt_reference == pytest.approx(1.0 * DEG)
+
+
+def test_tilt_reference_is_clipped_to_the_tilt_range():
+    ctl, tracker = make(FakeWorld(0.0))
+    ctl.step(0.0, state(), CLOUD)
+    tracker.override = [est(-30.0)]
+    cmd = ctl.step(0.02, state(), CLOUD)
+    assert cmd.tilt_reference == pytest.approx(KIN.geometry.tilt_range[0])
+
+
+def test_alternating_mode_holds_the_lift_while_the_tilt_moves():
+    ctl, tracker = make(FakeWorld(0.0), alternate_tilt_and_height=True)
+    ctl.step(0.0, state(), CLOUD)
+    tracker.override = [est(1.0)]
+    cmd = ctl.step(0.02, state(tilt=0.0), CLOUD)
+    assert cmd.lift_velocity == 0.0  # tilt 1 deg away from its reference: hold the height
+    cmd = ctl.step(0.04, state(tilt=0.95 * DEG), None)
+    assert cmd.lift_velocity < 0.0  # within tilt_settle: lower again
+
+
+# --- closed loop against the fake world -------------------------------------------------
+def test_up_surface_proposed_aligns_releases_and_withdraws_without_drag():
+    world = FakeWorld(surface_pitch=-4.0 * DEG)
+    ctl, _ = make(world)
+    r = run(ctl, world)
+    assert r.phases[-1] is Phase.DONE, ctl.events
+    assert world.dragged == 0.0
+    assert abs(world.tilt - world.surface_pitch) < THRESHOLD + 0.1 * DEG  # fork ended parallel
+    assert Phase.ALIGNING in r.phases and Phase.WITHDRAWING in r.phases
+
+
+def test_up_surface_without_tilt_control_halts_with_switch_on():
+    # the paper's Case 2: the fork wedges and the limit switch never turns off
+    world = FakeWorld(surface_pitch=-4.0 * DEG)
+    ctl, _ = make(world, cls=NoTiltControl)
+    r = run(ctl, world)
+    assert r.phases[-1] is Phase.HALTED
+    assert "limit switch still on" in ctl.halt_reason
+    assert world.tilt == 0.0 and world.dragged == 0.0
+    assert Phase.WITHDRAWING not in r.phases
+
+
+def test_down_surface_aligns_after_release_then_withdraws():
+    # the paper's Case 3: the switch turns off while the tip still carries the far end;
+    # the controller must align before withdrawing
+    world = FakeWorld(surface_pitch=2.0 * DEG)
+    ctl, _ = make(world)
+    r = run(ctl, world)
+    assert r.phases[-1] is Phase.DONE, ctl.events
+    i_align = r.phases.index(Phase.ALIGNING)
+    i_withdraw = r.phases.index(Phase.WITHDRAWING)
+    assert i_withdraw > i_align + 5  # it really waited for the tilt
+    assert r.states[i_align].tilt < 1.0 * DEG  # switch released before the fork was aligned
+    assert world.dragged == 0.0
+
+
+def test_down_surface_without_tilt_control_drags():
+    # the paper's Case 4: the switch releases with the tip still bearing -> drag
+    world = FakeWorld(surface_pitch=2.0 * DEG)
+    ctl, _ = make(world, cls=NoTiltControl)
+    r = run(ctl, world)
+    assert Phase.WITHDRAWING in r.phases
+    assert world.dragged > 0.05
+
+
+@pytest.mark.parametrize("tilt_deg", [-4.0, 2.5])
+def test_withdrawal_follows_the_fork_tilt_line(tilt_deg):
+    ctl, _ = make(FakeWorld(0.0), withdraw_kp=2.0)
+    tilt = tilt_deg * DEG
+    h0 = 1.0
+    # put the controller straight into withdrawal at (h0, tilt)
+    ctl.step(0.0, state(h=h0, tilt=tilt, switch=True), None)
+    ctl.phase = Phase.ALIGNING
+    ctl.mem.tilt_reference = tilt
+    ctl.mem.estimate = est(0.0)
+    ctl.mem.estimate_t = 0.0
+    h, odo, dt = h0, 0.0, 0.02
+    errors = []
+    for k in range(1, 2000):
+        t = k * dt
+        cmd = ctl.step(t, state(h=h, tilt=tilt, switch=False, odo=odo), None)
+        if cmd.phase is Phase.DONE:
+            break
+        assert cmd.phase is Phase.WITHDRAWING
+        assert cmd.drive_velocity == pytest.approx(-ctl.params.withdraw_speed)
+        assert cmd.tilt_reference == pytest.approx(tilt)
+        # a lift with a 100 ms lag and a 1 mm/s bias, to make the P term work
+        h += (0.8 * cmd.lift_velocity - 0.001) * dt
+        odo += cmd.drive_velocity * dt
+        w = -odo
+        errors.append(h - (h0 + w * math.tan(tilt)))
+    assert cmd.phase is Phase.DONE
+    withdrawn = -odo
+    assert withdrawn >= ctl.insertion * math.cos(tilt) + ctl.params.clear_margin - 0.01
+    # with a P gain of 2/s the steady-state error to a 1 mm/s disturbance is <= ~3 mm;
+    # a controller that ignored the line would be off by w*tan(tilt) = 40-80 mm
+    assert max(abs(e) for e in errors) < 0.005
+
+
+# --- safe stops -------------------------------------------------------------------------
+def test_halt_after_too_many_invalid_frames_and_zero_motion_after():
+    ctl, tracker = make(FakeWorld(0.0), max_invalid_frames=3)
+    ctl.step(0.0, state(), CLOUD)
+    tracker.override = [est(valid=False, reason="too few points") for _ in range(10)]
+    phases = [ctl.step(0.02 * k, state(), CLOUD).phase for k in range(1, 6)]
+    assert phases[:3] == [Phase.LOWERING] * 3 and phases[3] is Phase.HALTED
+    assert "4 consecutive" in ctl.halt_reason and "too few points" in ctl.halt_reason
+    # halted forever: zero motion and the tilt frozen where it was at the halt,
+    # even when good data comes back
+    tracker.override = []
+    cmd = ctl.step(1.0, state(h=1.0, tilt=0.01), CLOUD)
+    assert cmd == ForkCommand.hold(0.0, Phase.HALTED, ctl.halt_reason)
+
+
+def test_one_good_frame_resets_the_invalid_count():
+    ctl, tracker = make(FakeWorld(0.0), max_invalid_frames=3)
+    ctl.step(0.0, state(), CLOUD)
+    tracker.override = [est(valid=False)] * 3 + [est(0.0)] + [est(valid=False)] * 3
+    for k in range(1, 8):
+        assert ctl.step(0.02 * k, state(), CLOUD).phase is Phase.LOWERING
+
+
+def test_halt_on_stale_truck_state():
+    world = FakeWorld(0.0)
+    ctl, _ = make(world, stale_timeout=0.3)
+    r = run(ctl, world, drop_state_after=1.0, t_end=5.0)
+    assert r.phases[-1] is Phase.HALTED and "stale" in ctl.halt_reason
+    assert 1.25 <= r.times[-1] <= 1.4
+    # no motion was commanded on stale data
+    assert r.commands[-1].lift_velocity == 0.0 and r.commands[-1].drive_velocity == 0.0
+
+
+def test_stale_state_is_judged_by_its_stamp():
+    ctl, _ = make(FakeWorld(0.0), stale_timeout=0.3)
+    ctl.step(0.0, state(stamp=0.0), CLOUD)
+    # a state that keeps arriving but was measured long ago is stale
+    cmd = ctl.step(1.0, state(stamp=0.2), None)
+    assert cmd.phase is Phase.HALTED and "stale" in ctl.halt_reason
+
+
+def test_halt_on_missing_camera_frames_while_lowering():
+    world = FakeWorld(0.0)
+    ctl, _ = make(world, camera_timeout=0.5)
+    r = run(ctl, world, drop_camera_after=1.0, t_end=5.0)
+    assert r.phases[-1] is Phase.HALTED and "no camera frame" in ctl.halt_reason
+
+
+def test_halt_on_no_state_at_all():
+    ctl, _ = make(FakeWorld(0.0), stale_timeout=0.3)
+    assert ctl.step(0.0, None, CLOUD).phase is Phase.IDLE
+    assert ctl.step(0.4, None, CLOUD).phase is Phase.HALTED
+    assert "no truck state" in ctl.halt_reason
+
+
+def test_halt_on_non_finite_state():
+    ctl, _ = make(FakeWorld(0.0))
+    cmd = ctl.step(0.0, state(h=float("nan")), CLOUD)
+    assert cmd.phase is Phase.HALTED and "non-finite" in ctl.halt_reason
+    assert cmd.lift_velocity == 0.0
+
+
+def test_halt_on_roll_beyond_the_pockets():
+    ctl, tracker = make(FakeWorld(0.0), max_roll=2.0 * DEG)
+    ctl.step(0.0, state(), CLOUD)
+    tracker.override = [est(0.0, roll_deg=2.5)]
+    assert ctl.step(0.02, state(), CLOUD).phase is Phase.HALTED
+    assert "roll" in ctl.halt_reason
+
+
+def test_halt_on_overall_timeout():
+    ctl, _ = make(FakeWorld(0.0, h_touch=-10.0), timeout=2.0, max_descent=100.0)
+    r = run(ctl, FakeWorld(0.0, h_touch=-10.0), t_end=5.0)
+    assert r.phases[-1] is Phase.HALTED and "timeout" in ctl.halt_reason
+
+
+def test_halt_when_lowered_too_far_with_switch_on():
+    # a stuck limit switch: the fork goes down freely but the switch never releases
+    ctl, _ = make(FakeWorld(0.0), max_descent=0.2)
+    h = 1.2
+    for k in range(400):
+        cmd = ctl.step(0.02 * k, state(h=h, switch=True), CLOUD if k % 10 == 0 else None)
+        if cmd.phase is Phase.HALTED:
+            break
+        h += cmd.lift_velocity * 0.02
+    assert cmd.phase is Phase.HALTED and "limit switch still on" in ctl.halt_reason
+    assert 1.2 - h == pytest.approx(0.2, abs=0.005)
+
+
+def test_halt_when_tracking_cannot_start():
+    world = FakeWorld(0.0)
+    ctl, tracker = make(world)
+    tracker.fail_start = "crop holds 12 points, needs 500"
+    cmd = ctl.step(0.0, world.state(), CLOUD)
+    assert cmd.phase is Phase.HALTED and "needs 500" in ctl.halt_reason
+
+
+def test_baseline_ignores_tracking_failures():
+    world = FakeWorld(surface_pitch=-1.0 * DEG)
+    ctl, tracker = make(world, cls=NoTiltControl)
+    tracker.fail_start = "no pallet in view"
+    r = run(ctl, world)
+    assert r.phases[-1] is Phase.DONE
+
+
+def test_witness_halts_when_switch_says_loaded_but_tracker_says_resting():
+    ctl, tracker = make(FakeWorld(0.0), witness_height=0.03, witness_timeout=1.0, stall_timeout=100.0)
+    h = 1.2
+    ctl.step(0.0, state(h=h), CLOUD)
+    for k in range(1, 200):
+        t = 0.02 * k
+        tracker.override = [est(0.0, height=0.05)]
+        h -= 0.05 * 0.02
+        cmd = ctl.step(t, state(h=h, switch=True), CLOUD if k % 5 == 0 else None)
+        if cmd.phase is Phase.HALTED:
+            break
+    assert cmd.phase is Phase.HALTED
+    assert "sensors disagree" in ctl.halt_reason and "limit switch" in ctl.halt_reason
+    assert 1.0 < t < 1.3
+
+
+def test_release_waits_for_extra_descent():
+    ctl, _ = make(FakeWorld(0.0), release_extra_descent=0.02)
+    ctl.step(0.0, state(h=1.0), CLOUD)
+    assert ctl.step(0.02, state(h=0.99, switch=False), None).phase is Phase.LOWERING
+    assert ctl.step(0.04, state(h=0.975, switch=False), None).phase is Phase.LOWERING
+    assert ctl.step(0.06, state(h=0.969, switch=False), None).phase in (Phase.ALIGNING, Phase.WITHDRAWING)
+
+
+def test_params_from_config_are_si():
+    p = ControllerParams.from_config(load_config().controller)
+    assert p.tilt_threshold == pytest.approx(0.25 * DEG)
+    assert p.max_roll == pytest.approx(2.0 * DEG)
