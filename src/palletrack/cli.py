@@ -45,6 +45,64 @@ def cmd_kinematics(args) -> int:
     return 0 if report.ok else 1
 
 
+def _progress_factory(enabled: bool):
+    """A tqdm bar per run, in simulated seconds."""
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    def for_run(name: str):
+        bar = tqdm(total=1.0, desc=f"{name:<14}", unit="s sim", leave=True, bar_format="{desc} {bar} {n:.1f}/{total:.0f} s sim [{elapsed}]")
+        def update(t: float, t_max: float) -> None:
+            bar.total = t_max
+            bar.n = min(t, t_max)
+            bar.refresh()
+            if t >= t_max:
+                bar.close()
+        return update
+
+    return for_run
+
+
+def _report(results, out: Path) -> None:
+    from .experiments import results_table
+
+    print()
+    print(results_table([r.record for r in results]))
+    print(f"\nwrote {out / 'results.json'}, effective configs and plots in {out}/")
+
+
+def cmd_reproduce(args) -> int:
+    from .experiments.runner import PAPER_SCENARIOS, reproduce
+
+    cfg = _load(args)
+    names = args.scenarios or PAPER_SCENARIOS
+    bars = _progress_factory(not args.no_progress)
+    results = reproduce(cfg, args.out, names, on_run=bars)
+    _report(results, args.out)
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .experiments.runner import run_scenario, write_results
+
+    cfg = _load(args)
+    bars = _progress_factory(not args.no_progress)
+    r = run_scenario(cfg, args.scenario, controller=args.controller, seed=args.seed,
+                     on_progress=bars(args.scenario) if bars else None)
+    write_results([r], args.out, cfg.controller.tilt_threshold_deg)
+    _report([r], args.out)
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    from .sim import SCENARIOS
+
+    for name, sc in SCENARIOS.items():
+        print(f"{name:<22} controller={sc.controller:<8} {sc.description}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="palletrack", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -57,10 +115,24 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(func=cmd_kinematics)
 
-    p = sub.add_parser("demo", help="the main job (for now: the kinematics self-check)")
+    p = sub.add_parser("reproduce", help="run the paper's Table I and II scenarios in simulation; table, results.json, plots")
     _add_config_args(p)
-    p.add_argument("--out", type=Path, default=Path("out/demo"))
-    p.set_defaults(func=cmd_kinematics)
+    p.add_argument("--out", type=Path, default=Path("out/reproduce"))
+    p.add_argument("--scenarios", nargs="*", default=None, help="subset of scenario names (default: the paper's eight)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("simulate", help="run one scenario in simulation")
+    _add_config_args(p)
+    p.add_argument("scenario")
+    p.add_argument("--controller", choices=["proposed", "none"], default=None, help="default: the scenario's own")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", type=Path, default=Path("out/simulate"))
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("scenarios", help="list the registered scenarios")
+    p.set_defaults(func=cmd_scenarios)
     return parser
 
 
@@ -73,6 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"palletrack: {exc}", file=sys.stderr)
         return 2
+    except KeyError as exc:  # unknown scenario name
+        if args.command in ("simulate", "reproduce"):
+            print(f"palletrack: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":

@@ -1,0 +1,32 @@
+"""Text table of run records."""
+
+from __future__ import annotations
+
+from .records import RunRecord
+
+__all__ = ["results_table"]
+
+
+def _f(v, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def results_table(records: list[RunRecord]) -> str:
+    head = (
+        f"{'scenario':<14} {'ctrl':<8} {'outcome':<10} {'drag mm':>8} {'fork tilt°':>10} "
+        f"{'true rel°':>9} {'est rel°':>8} {'err RMS°':>8} {'track Hz':>8} {'unload s':>8}"
+    )
+    lines = [head, "-" * len(head)]
+    reasons = []
+    for r in records:
+        lines.append(
+            f"{r.scenario:<14} {r.controller:<8} {r.outcome:<10} {_f(r.drag_mm, '8.1f')} "
+            f"{_f(r.final_fork_tilt_deg, '10.2f')} {_f(r.final_true_relative_tilt_deg, '9.2f')} "
+            f"{_f(r.final_estimated_relative_tilt_deg, '8.2f')} {_f(r.tilt_error_rms_deg, '8.3f')} "
+            f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.unload_time_s, '8.1f')}"
+        )
+        if r.halt_reason:
+            reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.halt_reason}")
+    if reasons:
+        lines += ["", "halt reasons:"] + reasons
+    return "\n".join(lines)
