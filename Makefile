@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: venv
-	MPLBACKEND=Agg $(VENV)/bin/palletrack demo --out out/demo
+	MPLBACKEND=Agg $(VENV)/bin/palletrack kinematics
 
 test: venv
 	MPLBACKEND=Agg $(VENV)/bin/python -m pytest -q
