@@ -10,14 +10,14 @@ from palletrack.experiments import RunRecord, Trace, classify, drag_during, resu
 def make_trace(n=100, moved_after=None, move=0.0):
     t = np.arange(n) * 0.02
     phase = ["lowering"] * 50 + ["withdrawing"] * (n - 50)
-    pallet = np.zeros((n, 3))
+    pallet = np.zeros((n, 2))
     if moved_after is not None:
         sel = t > moved_after
         pallet[sel, 0] = np.linspace(0, move, sel.sum())
     z = np.zeros(n)
     return Trace(t=t, phase=phase, fork_height=z, tilt=z, tilt_reference=z, limit_switch=np.zeros(n, bool),
                  lift_command=z, drive_command=z, est_relative_tilt=z, est_height_offset=z, est_valid=z,
-                 est_elapsed=z, true_relative_tilt=z, true_fork_tilt=z, pallet_world=pallet,
+                 est_elapsed=z, true_relative_tilt=z, true_fork_tilt=z, pallet_surface_xy=pallet,
                  pallet_displacement=z, surface_pitch=z)
 
 
@@ -26,8 +26,8 @@ def test_drag_counts_only_motion_during_withdrawal():
     assert tr.phase_start("withdrawing") == pytest.approx(1.0)
     assert drag_during(tr, tr.phase_start("withdrawing")) == pytest.approx(0.012)
     tr2 = make_trace()
-    tr2.pallet_world[:50, 2] = -0.03  # settling while lowering is not drag
-    tr2.pallet_world[50:, 2] = -0.03
+    tr2.pallet_surface_xy[:50, 1] = -0.03  # settling while lowering is not drag
+    tr2.pallet_surface_xy[50:, 1] = -0.03
     assert drag_during(tr2, tr2.phase_start("withdrawing")) == 0.0
     assert drag_during(tr2, None) == 0.0
 

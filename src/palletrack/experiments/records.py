@@ -17,8 +17,9 @@ DRAG_LIMIT_M = 0.005
 class Trace:
     """Time series of one run, one row per controller step (SI units, radians).
 
-    ``est_*`` are NaN on steps without a new valid estimate; ``pallet_world`` is the true
-    pallet position in the world frame (not the truck's moving frame o).
+    ``est_*`` are NaN on steps without a new valid estimate; ``pallet_surface_xy`` is the true
+    in-plane displacement of the pallet on the target surface since touchdown (N, 2), in the
+    surface's frame (not the truck's moving frame o).
     """
 
     t: np.ndarray
@@ -35,7 +36,7 @@ class Trace:
     est_elapsed: np.ndarray
     true_relative_tilt: np.ndarray
     true_fork_tilt: np.ndarray
-    pallet_world: np.ndarray  # (N, 3)
+    pallet_surface_xy: np.ndarray  # (N, 2)
     pallet_displacement: np.ndarray  # on the surface since touchdown (m)
     surface_pitch: np.ndarray
 
@@ -80,13 +81,13 @@ class RunRecord:
 
 
 def drag_during(trace: Trace, t_start: float | None) -> float:
-    """Largest true pallet displacement (m) in the world frame since ``t_start``."""
+    """Largest true pallet displacement (m) on the surface since ``t_start``."""
     if t_start is None:
         return 0.0
     sel = trace.t >= t_start
     if not np.any(sel):
         return 0.0
-    p = trace.pallet_world[sel]
+    p = trace.pallet_surface_xy[sel]
     return float(np.max(np.linalg.norm(p - p[0], axis=1)))
 
 

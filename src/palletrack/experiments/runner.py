@@ -50,13 +50,13 @@ def run_scenario(
     ``controller``: ``"proposed"``, ``"none"`` or ``None`` for the scenario's own choice.
     ``on_progress(t, t_max)`` is called now and then (for a progress bar).
     """
-    from ..sim import UnloadEnv, get_scenario, scenario_config
+    from ..sim import UnloadEnv, get_scenario
 
     scenario = get_scenario(name)
     kind = controller or scenario.controller
-    seed = scenario.seed if seed is None else seed
-    cfg = scenario_config(base_cfg, scenario, extra_overrides)
-    env = UnloadEnv(cfg, scenario, seed=seed)
+    env = UnloadEnv(base_cfg, scenario, overrides=extra_overrides, seed=seed)
+    seed = env.seed
+    cfg = env.cfg
     kin = make_kinematics(cfg)
     ctl = make_controller(cfg, kind, tracker=make_tracker(cfg), kinematics=kin)
     t_max = scenario.max_duration_s
@@ -87,8 +87,8 @@ def run_scenario(
         rows["est_valid"].append(math.nan if e is None else float(e.valid))
         rows["est_elapsed"].append(e.elapsed_s if e is not None else math.nan)
         rows["true_relative_tilt"].append(tr.relative_tilt)
-        rows["true_fork_tilt"].append(tr.fork_tilt)
-        rows["pallet_world"].append(np.asarray(tr.pallet_position_world, dtype=float))
+        rows["true_fork_tilt"].append(tr.tilt)
+        rows["pallet_surface_xy"].append(np.asarray(tr.pallet_displacement_xy, dtype=float))
         rows["pallet_displacement"].append(tr.pallet_displacement)
         rows["surface_pitch"].append(tr.surface_pitch)
         if on_progress is not None and len(rows["t"]) % 25 == 0:
@@ -100,6 +100,7 @@ def run_scenario(
                 break
         obs = env.step(cmd)
     wall = time.perf_counter() - wall0
+    env.close()
     if on_progress is not None:
         on_progress(t_max, t_max)
 
