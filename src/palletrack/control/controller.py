@@ -287,8 +287,8 @@ class UnloadController:
             elif t - t_ref > p.stall_timeout:
                 return self._halt(
                     info,
-                    f"fork cannot descend (moved {1000 * (h_ref - s.fork_height):.1f} mm in {t - t_ref:.1f} s) "
-                    "with the limit switch still on: the pallet is wedged on the fork",
+                    f"fork cannot descend (moved {1000 * max(h_ref - s.fork_height, 0.0):.1f} mm down in "
+                    f"{t - t_ref:.1f} s) with the limit switch still on: the pallet is wedged on the fork",
                 )
             halted = self._witness(info, t)
             if halted is not None:
