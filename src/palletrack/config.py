@@ -16,7 +16,7 @@ import re
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Literal, Mapping
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -29,6 +29,7 @@ __all__ = [
     "PalletConfig",
     "TrackerConfig",
     "ControllerConfig",
+    "SimConfig",
     "load_config",
     "default_config_path",
     "apply_overrides",
@@ -201,8 +202,273 @@ class ControllerConfig(_Model):
         return math.radians(self.max_roll_deg)
 
 
+class LiftActuatorConfig(_Model):
+    """Fork lift: a PD position servo on the carriage slide acting through a chain.
+
+    The chain can pull the carriage up (``max_pull_n``) but can push it down by at most
+    ``max_push_n`` (0: only gravity lowers the fork). The commanded lift velocity is
+    integrated into the servo's reference, which reaches the servo through a first-order
+    lag (``time_constant_s``), like a hydraulic valve.
+    """
+
+    kp_n_per_m: float = PosFloat
+    kv_n_s_per_m: float = PosFloat
+    time_constant_s: float = PosFloat
+    max_pull_n: float = PosFloat
+    max_push_n: float = NonNegFloat
+    max_speed_m_s: float = PosFloat
+    deadband_m_s: float = NonNegFloat  # |lift velocity command| below this: no motion
+    carriage_mass_kg: float = PosFloat  # carriage plate and backrest (the tines come from steel density)
+
+
+class TiltActuatorConfig(_Model):
+    """Fork tilt: a PD position servo on the tilt hinge with torque limits and a lag.
+
+    Hydraulic imprecision: the reference moves at most ``max_rate_deg_s`` and ignores
+    changes smaller than ``deadband_deg``.
+    """
+
+    kp_nm_per_rad: float = PosFloat
+    kv_nm_s_per_rad: float = NonNegFloat  # D of the servo (subject to the torque limit)
+    joint_damping_nm_s_per_rad: float = NonNegFloat  # hydraulic flow resistance, always on
+    armature_kg_m2: float = NonNegFloat  # reflected inertia of cylinder and oil
+    time_constant_s: float = PosFloat
+    max_torque_nm: float = PosFloat
+    max_rate_deg_s: float = PosFloat
+    deadband_deg: float = NonNegFloat
+
+
+class ReachActuatorConfig(_Model):
+    """Reach carriage: a PD servo holding the reach where the scenario put it."""
+
+    kp_n_per_m: float = PosFloat
+    kv_n_s_per_m: float = PosFloat
+    max_force_n: float = PosFloat
+    mass_kg: float = PosFloat
+
+
+class DriveActuatorConfig(_Model):
+    """Chassis drive: a velocity servo on the chassis slide (force = kv * (v_ref - v))."""
+
+    kv_n_s_per_m: float = PosFloat
+    time_constant_s: float = PosFloat
+    max_force_n: float = PosFloat
+    max_speed_m_s: float = PosFloat
+    chassis_mass_kg: float = PosFloat
+
+
+class LimitSwitchConfig(_Model):
+    """The load switch at the heel of the fork: a touch zone on the tines' top surface."""
+
+    zone_length_m: float = PosFloat  # from the heel along the tines
+    threshold_n: float = PosFloat  # summed normal force on both zones that turns it on
+
+
+class ContactConfig(_Model):
+    """Solver and contact settings. Friction coefficients are per material pair: MuJoCo
+    takes the friction of the geom with the higher priority (tines and surfaces win over
+    the pallet)."""
+
+    integrator: Literal["implicitfast", "implicit", "discrete", "Euler", "RK4"]
+    cone: Literal["elliptic", "pyramidal"]
+    impratio: float = Field(ge=1.0, allow_inf_nan=False)
+    solver: Literal["Newton", "CG", "PGS"]
+    solver_iterations: int = Field(ge=1, le=1000)
+    solver_tolerance: float = Field(gt=0.0, lt=1e-3)
+    solref_time_s: float = PosFloat  # contact stiffness: time constant of the soft contact
+    tine_friction: float = PosFloat  # steel tine on the pallet's wood
+    surface_friction: float = PosFloat  # pallet (and anything else) on the target surface
+    load_friction: float = PosFloat  # cabbages among themselves and on the cage
+    ground_friction: float = PosFloat
+
+
+class PalletModelConfig(_Model):
+    """How the JIS T11 pallet (sizes from ``pallet``) is cut into box geoms.
+
+    Top deck: ``top_boards`` boards across the tines, evenly spaced, end boards flush
+    with the pallet's faces; three stringers along the tines (between them the pockets);
+    bottom deck: ``bottom_boards`` boards across the tines, end boards flush.
+    """
+
+    top_boards: int = Field(ge=2, le=20)
+    top_board_width_m: float = PosFloat
+    bottom_boards: int = Field(ge=2, le=10)
+    bottom_board_width_m: float = PosFloat
+    stringer_width_m: float = PosFloat
+
+
+class CartonConfig(_Model):
+    size_m: tuple[float, float, float]  # x (along the tines), y, z
+    mass_kg: float = PosFloat
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive(cls, v):
+        if any(not math.isfinite(s) or s <= 0 for s in v):
+            raise ValueError("sizes must be finite and > 0")
+        return v
+
+
+class CageConfig(_Model):
+    """A thin-walled mesh cage strapped to the pallet, holding free cabbages."""
+
+    size_m: tuple[float, float, float]  # outer size: x, y, z
+    wall_thickness_m: float = PosFloat
+    mass_kg: float = PosFloat
+    cabbages: int = Field(ge=1, le=200)
+    cabbage_semi_axes_m: tuple[float, float, float]  # ellipsoid semi-axes before jitter
+    cabbage_mass_kg: float = PosFloat
+    size_jitter: float = Field(ge=0.0, le=0.3)  # relative, uniform, per cabbage (seeded)
+
+    @field_validator("size_m", "cabbage_semi_axes_m")
+    @classmethod
+    def _positive(cls, v):
+        if any(not math.isfinite(s) or s <= 0 for s in v):
+            raise ValueError("sizes must be finite and > 0")
+        return v
+
+
+class LoadConfig(_Model):
+    kind: Literal["none", "carton", "cabbage_cage"]
+    carton: CartonConfig
+    cage: CageConfig
+
+
+class SurfaceConfig(_Model):
+    """The target surface in front of the truck.
+
+    ``direction``: ``up`` means the surface rises away from the truck (its pitch in o is
+    negative, the fork needs a negative tilt to lie parallel); ``down`` means it falls away
+    (positive pitch, positive tilt).
+    """
+
+    kind: Literal["floor", "bed"]
+    direction: Literal["up", "down"]
+    near_edge_x_m: float  # x of the surface's near edge, in o at the start with chassis_x_m = 0
+
+
+class FloorConfig(_Model):
+    """A fixed slab (mock storage area) inclined by ``angle_deg`` in ``surface.direction``."""
+
+    angle_deg: float = Field(ge=0.0, le=15.0)
+    height_m: float = NonNegFloat  # height of the surface at its near edge
+    length_m: float = PosFloat  # along x
+    width_m: float = PosFloat  # along y
+    thickness_m: float = PosFloat
+
+
+class BedConfig(_Model):
+    """A truck bed on its suspension: a slab on a hinge (axis along y, below the bed) with a
+    torsional spring and damper. The spring is computed so that the bed leans
+    ``angle_with_loads_deg`` (in ``surface.direction``) with the loads listed here standing on
+    it, and ``angle_with_pallet_deg`` once our pallet with its load rests at its landing spot.
+    """
+
+    height_m: float = PosFloat  # height of the bed surface above the ground when level
+    width_m: float = PosFloat  # along x (across the truck)
+    length_m: float = PosFloat  # along y
+    thickness_m: float = PosFloat
+    mass_kg: float = PosFloat
+    hinge_offset_m: float = PosFloat  # horizontal distance from the pallet's landing centre to the hinge
+    hinge_depth_m: float = PosFloat  # hinge below the bed's surface
+    angle_with_loads_deg: float = Field(ge=0.0, le=10.0)
+    angle_with_pallet_deg: float = Field(ge=0.0, le=10.0)
+    load_mass_kg: float = PosFloat
+    load_size_m: tuple[float, float, float]
+    load_y_m: tuple[float, ...]  # y of each load already on the bed (our pallet lands at y = 0)
+    calibration_mass_kg: float | None = Field(default=None, gt=0.0)  # None: our pallet + load
+    damping_ratio: float = Field(gt=0.0, le=5.0)
+    range_deg: float = Field(gt=0.0, le=20.0)
+
+    @model_validator(mode="after")
+    def _angles(self) -> "BedConfig":
+        if self.angle_with_pallet_deg <= self.angle_with_loads_deg:
+            raise ValueError("angle_with_pallet_deg: must exceed angle_with_loads_deg (the bed sinks under our pallet)")
+        if self.angle_with_pallet_deg >= self.range_deg:
+            raise ValueError("range_deg: must exceed angle_with_pallet_deg")
+        return self
+
+
+class CameraSimConfig(_Model):
+    """Simulated depth camera: backend and Azure-Kinect-like noise.
+
+    Depth noise is Gaussian along the ray with sigma = ``noise_sigma_m`` +
+    ``noise_sigma_fraction`` * depth; ``invalid_fraction`` of the pixels are dropped at
+    random; pixels outside ``camera.depth_range_m`` or hitting nothing are invalid (NaN).
+    ``backend``: ``renderer`` (OpenGL depth, EGL headless), ``raycast`` (mj_multiRay, no GL)
+    or ``auto`` (renderer, falling back to ray casting when no GL context can be made).
+    """
+
+    backend: Literal["auto", "renderer", "raycast"]
+    raycast_threads: int = Field(ge=1, le=64)  # mj_multiRay releases the GIL: rays split across threads
+    noise_sigma_m: float = NonNegFloat
+    noise_sigma_fraction: float = NonNegFloat
+    invalid_fraction: float = Field(ge=0.0, lt=1.0)
+
+
+class TruckSensorConfig(_Model):
+    """Noise of the truck state the truck reports (Gaussian, per sample)."""
+
+    fork_height_noise_m: float = NonNegFloat
+    reach_noise_m: float = NonNegFloat
+    tilt_noise_deg: float = NonNegFloat
+    odometry_noise_fraction: float = NonNegFloat  # sigma of each increment, relative to the travel
+    odometry_slip_fraction: float = Field(ge=-0.5, le=0.5)  # systematic: reported = true * (1 - slip)
+
+
+class InitialStateConfig(_Model):
+    """Where an episode starts: pallet raised above the surface, ready to unload."""
+
+    pallet_clearance_m: float = Field(gt=0.0, le=1.5)  # lowest point of the pallet's bottom above the surface
+    tilt_deg: float
+    reach_m: float = NonNegFloat
+    chassis_x_m: float  # chassis offset along x of the world (the surface stays put)
+
+
 class SimConfig(_Model):
-    """Dynamics simulation (MuJoCo adapter) settings."""
+    """Dynamics simulation (MuJoCo adapter) settings.
+
+    Rates: the physics runs at ``physics_hz``; the controller at ``control_hz``; the truck
+    reports its state at ``truck_state_hz``; the camera runs at ``camera.rate_hz``. Every
+    period must be a whole number of physics steps.
+    """
+
+    physics_hz: float = Field(gt=0.0, le=10000.0)
+    control_hz: float = Field(gt=0.0, le=1000.0)
+    truck_state_hz: float = Field(gt=0.0, le=1000.0)
+    settle_s: float = NonNegFloat  # at most this much physics before t = 0, so contacts and loads settle
+    min_settle_s: float = NonNegFloat
+    settle_speed_m_s: float = PosFloat  # settled: free bodies slower than this for 0.2 s
+    contact: ContactConfig
+    lift: LiftActuatorConfig
+    tilt: TiltActuatorConfig
+    reach: ReachActuatorConfig
+    drive: DriveActuatorConfig
+    limit_switch: LimitSwitchConfig
+    pallet_model: PalletModelConfig
+    load: LoadConfig
+    surface: SurfaceConfig
+    floor: FloorConfig
+    bed: BedConfig
+    camera: CameraSimConfig
+    sensors: TruckSensorConfig
+    initial: InitialStateConfig
+
+    @model_validator(mode="after")
+    def _rates(self) -> "SimConfig":
+        problems = []
+        for key in ("control_hz", "truck_state_hz"):
+            ratio = self.physics_hz / getattr(self, key)
+            if abs(ratio - round(ratio)) > 1e-9 * ratio:
+                problems.append(
+                    f"sim.{key}: period must be a whole number of physics steps "
+                    f"(sim.physics_hz / {key} = {ratio:.6g})"
+                )
+        if self.truck_state_hz > self.control_hz:
+            problems.append("sim.truck_state_hz: must not exceed sim.control_hz (states arrive at control steps)")
+        if problems:
+            raise _CrossFieldError(problems)
+        return self
 
 
 class Config(_Model):

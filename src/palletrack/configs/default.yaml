@@ -62,4 +62,116 @@ controller:
   max_roll_deg: 2.0
   timeout_s: 120.0
 
-sim: {}
+sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"
+  physics_hz: 600               # physics step 1/600 s: 50 Hz control and 5/10/15/30 Hz camera divide it
+  control_hz: 50                # controller (and env.step) rate
+  truck_state_hz: 50            # truck state (ForkState) rate, like the paper's UDP link
+  settle_s: 4.0                 # physics run before t = 0 (contacts, suspension, cabbages settle), at most
+  min_settle_s: 0.5             # at least
+  settle_speed_m_s: 0.005       # settled once the pallet, cabbages and bed move slower than this for 0.2 s
+  contact:
+    integrator: discrete        # implicit in position: stiff servos pressing on contacts stay stable
+    cone: elliptic              # the default pyramidal cone let pallets creep on slopes
+    impratio: 10.0
+    solver: Newton
+    solver_iterations: 100
+    solver_tolerance: 1.0e-8
+    solref_time_s: 0.01         # soft-contact time constant (>= 2 physics steps)
+    tine_friction: 0.4          # steel on dry wood
+    surface_friction: 0.5       # wooden pallet on a steel truck bed / concrete slab
+    load_friction: 0.6          # cabbages on each other and on the cage
+    ground_friction: 0.8
+  lift:                         # PD servo through a chain: pulls up, cannot push down
+    kp_n_per_m: 1.0e6
+    kv_n_s_per_m: 4.0e4
+    time_constant_s: 0.3        # command-to-motion lag (first-order)
+    max_pull_n: 4.0e4
+    max_push_n: 0.0             # chain: only gravity lowers the carriage
+    max_speed_m_s: 0.3
+    deadband_m_s: 0.002
+    carriage_mass_kg: 120.0
+  tilt:                         # PD servo on the tilt hinge
+    kp_nm_per_rad: 5.0e6
+    kv_nm_s_per_rad: 1.0e4
+    joint_damping_nm_s_per_rad: 4.0e4
+    armature_kg_m2: 20.0
+    time_constant_s: 0.3
+    max_torque_nm: 3.0e4
+    max_rate_deg_s: 3.0
+    deadband_deg: 0.05
+  reach:
+    kp_n_per_m: 2.0e5
+    kv_n_s_per_m: 2.0e4
+    max_force_n: 2.0e4
+    mass_kg: 150.0
+  drive:                        # chassis velocity servo
+    kv_n_s_per_m: 1.0e5
+    time_constant_s: 0.3
+    max_force_n: 1.5e4
+    max_speed_m_s: 1.0
+    chassis_mass_kg: 2500.0
+  limit_switch:
+    zone_length_m: 0.15         # touch zone on each tine's top, from the heel
+    threshold_n: 20.0
+  pallet_model:                 # JIS T11 double-faced, two-way: boards and stringers
+    top_boards: 7
+    top_board_width_m: 0.10
+    bottom_boards: 3
+    bottom_board_width_m: 0.12
+    stringer_width_m: 0.10
+  load:
+    kind: carton                # none | carton | cabbage_cage
+    carton:
+      size_m: [1.0, 1.0, 0.5]
+      mass_kg: 500.0
+    cage:
+      size_m: [1.0, 1.0, 0.8]
+      wall_thickness_m: 0.01
+      mass_kg: 40.0
+      cabbages: 36
+      cabbage_semi_axes_m: [0.10, 0.095, 0.085]
+      cabbage_mass_kg: 2.0
+      size_jitter: 0.1
+  surface:
+    kind: floor                 # floor (fixed slab) | bed (truck bed on its suspension)
+    direction: up               # up: rises away from the truck (fork needs negative tilt); down: falls away
+    near_edge_x_m: 0.55         # near edge, x in o at the start (chassis_x_m = 0)
+  floor:
+    angle_deg: 4.0
+    height_m: 0.30              # at the near edge
+    length_m: 2.0
+    width_m: 2.4
+    thickness_m: 0.10
+  bed:
+    height_m: 1.0               # surface height above the ground when level
+    width_m: 2.4
+    length_m: 7.0
+    thickness_m: 0.10
+    mass_kg: 800.0
+    hinge_offset_m: 0.6         # landing centre to hinge, horizontally
+    hinge_depth_m: 0.3          # hinge below the bed's surface
+    angle_with_loads_deg: 3.0   # with the loads below on it
+    angle_with_pallet_deg: 4.0  # once our pallet and its load rest on it too
+    load_mass_kg: 500.0
+    load_size_m: [1.1, 1.1, 1.0]
+    load_y_m: [-1.3, 1.3, 2.6]
+    calibration_mass_kg: null   # mass the spring is computed for; null = our pallet + its load
+    damping_ratio: 0.7
+    range_deg: 10.0
+  camera:
+    backend: auto               # auto (renderer, else ray casting) | renderer | raycast
+    raycast_threads: 2
+    noise_sigma_m: 0.0015       # depth noise sigma = 1.5 mm + 0.1 % of depth
+    noise_sigma_fraction: 0.001
+    invalid_fraction: 0.002     # pixels dropped at random
+  sensors:
+    fork_height_noise_m: 0.0005
+    reach_noise_m: 0.0005
+    tilt_noise_deg: 0.02
+    odometry_noise_fraction: 0.01
+    odometry_slip_fraction: 0.0
+  initial:
+    pallet_clearance_m: 0.15
+    tilt_deg: 0.0
+    reach_m: 0.10
+    chassis_x_m: 0.0

@@ -1,0 +1,61 @@
+"""MuJoCo dynamics simulator of the unloading scene (a thin adapter around the pure core).
+
+Importing this package selects headless EGL rendering (``MUJOCO_GL=egl``) unless the
+environment already says otherwise; without GL the camera falls back to ray casting.
+
+Entry points::
+
+    from palletrack.config import load_config
+    from palletrack.sim import UnloadEnv, run_episode, scenario_names
+
+    env = UnloadEnv(load_config(), "paper-sim-1")      # scenario overrides applied
+    log = run_episode(env, controller)                  # controller.step(t, state, cloud)
+    log.drag_m, log.truth["relative_tilt"], log.state_tilt, ...
+"""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from .camera import DepthCamera  # noqa: E402
+from .env import (  # noqa: E402
+    Controller,
+    EpisodeLog,
+    GroundTruth,
+    NullRecorder,
+    Observation,
+    Recorder,
+    UnloadEnv,
+    make_env,
+    run_episode,
+)
+from .model import Scene, build_scene  # noqa: E402
+from .physics import ContactSummary, Physics, SimulationDiverged  # noqa: E402
+from .scenarios import SCENARIOS, Scenario, get_scenario, register, scenario_config, scenario_names  # noqa: E402
+from .scripted import ScriptedController, Segment  # noqa: E402
+
+__all__ = [
+    "Controller",
+    "ContactSummary",
+    "DepthCamera",
+    "EpisodeLog",
+    "GroundTruth",
+    "NullRecorder",
+    "Observation",
+    "Physics",
+    "Recorder",
+    "SCENARIOS",
+    "Scenario",
+    "Scene",
+    "ScriptedController",
+    "Segment",
+    "SimulationDiverged",
+    "UnloadEnv",
+    "build_scene",
+    "get_scenario",
+    "make_env",
+    "register",
+    "run_episode",
+    "scenario_config",
+    "scenario_names",
+]

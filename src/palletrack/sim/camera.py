@@ -1,0 +1,167 @@
+"""The simulated RGBD camera: noise-free depth from MuJoCo, then Azure-Kinect-like noise.
+
+Two backends give the same planar depth (tested against each other):
+
+- ``renderer``: ``mujoco.Renderer`` depth through OpenGL (EGL works headless, ~10 ms per
+  640x576 frame here); the MJCF camera ``rgbd`` carries the same pinhole intrinsics
+  (``sensorsize`` + ``focal``) as :class:`~palletrack.kinematics.CameraIntrinsics`;
+- ``raycast``: ``mujoco.mj_multiRay`` through every pixel centre (no GL needed, ~30 ms).
+
+Both see geom groups 0 (scene) and 1 (tines) only: the truck's mast, carriage and
+backrest are hidden from the camera.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+
+from ..kinematics import CameraIntrinsics
+from .model import GROUP_SCENE, GROUP_TINES
+
+__all__ = ["DepthCamera", "available_backend"]
+
+_GEOMGROUP = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
+_GEOMGROUP[[GROUP_SCENE, GROUP_TINES]] = 1
+
+
+def available_backend(model: mujoco.MjModel, width: int, height: int) -> tuple[str, str | None]:
+    """``("renderer", None)`` if an OpenGL context can be made, else ``("raycast", why)``."""
+    try:
+        r = mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # no display, no EGL, ...: the ray caster needs none
+        return "raycast", f"{type(exc).__name__}: {exc}"
+    r.close()
+    return "renderer", None
+
+
+class DepthCamera:
+    """Depth images and organized point clouds of the camera ``rgbd`` in the scene.
+
+    Parameters
+    ----------
+    model, data : the MuJoCo model and its data (poses are read at capture time)
+    intrinsics : the camera model shared with the kinematics
+    backend : ``"renderer"``, ``"raycast"`` or ``"auto"`` (renderer if GL works)
+    noise_sigma_m, noise_sigma_fraction : depth noise sigma = a + b * depth (m)
+    invalid_fraction : share of pixels dropped at random
+    raycast_threads : threads sharing the rays of the ``raycast`` backend
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        intrinsics: CameraIntrinsics,
+        backend: str = "auto",
+        noise_sigma_m: float = 0.0,
+        noise_sigma_fraction: float = 0.0,
+        invalid_fraction: float = 0.0,
+        raycast_threads: int = 1,
+    ):
+        self.model, self.data, self.intrinsics = model, data, intrinsics
+        self.noise_sigma_m = noise_sigma_m
+        self.noise_sigma_fraction = noise_sigma_fraction
+        self.invalid_fraction = invalid_fraction
+        self.fallback_reason: str | None = None
+        if backend not in ("auto", "renderer", "raycast"):
+            raise ValueError(f"camera backend must be auto, renderer or raycast, not {backend!r}")
+        self._renderer = None
+        if backend in ("auto", "renderer"):
+            try:
+                self._renderer = mujoco.Renderer(model, height=intrinsics.height, width=intrinsics.width)
+            except Exception as exc:
+                if backend == "renderer":
+                    raise RuntimeError(f"depth renderer unavailable (try backend 'raycast'): {exc}") from exc
+                self.fallback_reason = f"{type(exc).__name__}: {exc}"
+        self.backend = "renderer" if self._renderer is not None else "raycast"
+        self._cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "rgbd")
+        self._site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "rgbd")
+        if self._renderer is not None:
+            self._renderer.enable_depth_rendering()
+            opt = mujoco.MjvOption()
+            opt.geomgroup[:] = _GEOMGROUP
+            opt.sitegroup[:] = 0
+            opt.jointgroup[:] = 0
+            opt.tendongroup[:] = 0
+            opt.actuatorgroup[:] = 0
+            opt.flexgroup[:] = 0
+            opt.skingroup[:] = 0
+            self._scene_option = opt
+        self._rays_C = np.ascontiguousarray(intrinsics.pixel_rays.reshape(-1, 3))
+        self._rays_C32 = intrinsics.pixel_rays.astype(np.float32)
+        n = self._rays_C.shape[0]
+        self._geomid = np.empty(n, dtype=np.int32)
+        self._dist = np.empty(n, dtype=np.float64)
+        self._cutoff = float(intrinsics.max_depth * np.linalg.norm(self._rays_C, axis=1).max() + 1.0)
+        # mj_multiRay releases the GIL: split the rays over threads (writes go to disjoint slices)
+        self._pool = ThreadPoolExecutor(raycast_threads) if raycast_threads > 1 else None
+        self._chunks = [slice(i * n // raycast_threads, (i + 1) * n // raycast_threads) for i in range(raycast_threads)]
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def T_W_C(self) -> np.ndarray:
+        """Optical frame C of the camera in the world, now."""
+        T = np.eye(4)
+        T[:3, :3] = self.data.site_xmat[self._site_id].reshape(3, 3)
+        T[:3, 3] = self.data.site_xpos[self._site_id]
+        return T
+
+    def depth(self, backend: str | None = None) -> np.ndarray:
+        """Noise-free planar depth (H, W) in metres; ``inf`` where a ray hits nothing.
+
+        ``backend`` forces one path (``"raycast"`` always works; ``"renderer"`` needs GL).
+        """
+        backend = backend or self.backend
+        intr = self.intrinsics
+        if backend == "renderer":
+            if self._renderer is None:
+                raise RuntimeError("no depth renderer in this camera (no GL context)")
+            self._renderer.update_scene(self.data, camera=self._cam_id, scene_option=self._scene_option)
+            z = self._renderer.render().astype(np.float64)
+            far = self.model.vis.map.zfar * self.model.stat.extent
+            z[z >= 0.999 * far] = np.inf
+            return z
+        T = self.T_W_C()
+        vec = self._rays_C @ T[:3, :3].T
+        origin = T[:3, 3].copy()
+
+        def cast(chunk: slice) -> None:
+            v = np.ascontiguousarray(vec[chunk])
+            geomid, dist = self._geomid[chunk], self._dist[chunk]
+            mujoco.mj_multiRay(self.model, self.data, origin, v.reshape(-1), _GEOMGROUP, 1, -1,
+                               geomid, dist, None, v.shape[0], self._cutoff)
+
+        if self._pool is None:
+            cast(slice(None))
+        else:
+            list(self._pool.map(cast, self._chunks))
+        z = self._dist.copy()
+        z[self._geomid < 0] = np.inf
+        return z.reshape(intr.height, intr.width)
+
+    def cloud(self, rng: np.random.Generator | None, backend: str | None = None) -> np.ndarray:
+        """Organized point cloud (H, W, 3) float32 in the optical frame C, NaN where invalid.
+
+        With ``rng`` the depth gets Gaussian noise along the ray and random dropouts;
+        pixels beyond the depth range (or hitting nothing) are invalid in any case.
+        """
+        intr = self.intrinsics
+        z = self.depth(backend)
+        valid = (z >= intr.min_depth) & (z <= intr.max_depth)
+        z32 = z.astype(np.float32)
+        if rng is not None:
+            sigma = np.float32(self.noise_sigma_m) + np.float32(self.noise_sigma_fraction) * z32
+            z32 += sigma * rng.standard_normal(z32.shape, dtype=np.float32)
+            if self.invalid_fraction > 0:
+                valid &= rng.random(z32.shape, dtype=np.float32) >= self.invalid_fraction
+        z32[~valid] = np.nan
+        return self._rays_C32 * z32[..., None]
