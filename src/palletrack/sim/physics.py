@@ -140,6 +140,33 @@ class Physics:
         mujoco.mj_forward(m, d)
         self._warn_counts[:] = [d.warning[int(w)].number for w in _WARNINGS]
 
+    def place_pallet(self, T_W_pallet: np.ndarray) -> None:
+        """Move the pallet (and the cabbages with it, rigidly) to ``T_W_pallet`` at rest.
+
+        For tests and set-ups that need the pallet somewhere the fork did not put it.
+        """
+        se3.check_transform(T_W_pallet, "T_W_pallet")
+        d = self.data
+        T_delta = T_W_pallet @ se3.invert(self.T_W_body("pallet"))
+        for adr, vadr in zip([self._pallet_qadr, *self._cabbage_qadr], [self._pallet_vadr, *self._cabbage_vadr]):
+            T = np.eye(4)
+            mat = np.empty(9)
+            mujoco.mju_quat2Mat(mat, d.qpos[adr + 3 : adr + 7])
+            T[:3, :3] = mat.reshape(3, 3)
+            T[:3, 3] = d.qpos[adr : adr + 3]
+            T = T_delta @ T
+            d.qpos[adr : adr + 3] = T[:3, 3]
+            mujoco.mju_mat2Quat(d.qpos[adr + 3 : adr + 7], T[:3, :3].reshape(9).copy())
+            d.qvel[vadr : vadr + 6] = 0.0
+        mujoco.mj_forward(self.model, d)
+
+    def set_chassis_x(self, x: float) -> None:
+        """Teleport the chassis along x (m, travel since the start) and stop it there."""
+        d = self.data
+        d.qpos[self._qadr["chassis_x"]] = x
+        d.qvel[self._vadr["chassis_x"]] = 0.0
+        mujoco.mj_forward(self.model, d)
+
     def set_controls(self, *, drive: float, reach: float, lift: float, tilt: float, reset_filters: bool = False) -> None:
         """Actuator set points: chassis velocity (m/s), reach (m), fork-height reference (m),
         tilt reference (rad). ``reset_filters`` puts the actuators' lag states on them too."""
@@ -157,13 +184,16 @@ class Physics:
 
     # --- stepping --------------------------------------------------------------------
     def _update_mast_segment(self) -> None:
-        seg = self.fork_height() >= self._breakpoint
+        # the segment the fork will be on half a step from now (the constraint acts over the step)
+        h = self.fork_height() + 0.5 * self.lift_velocity() * self.dt
+        seg = h >= self._breakpoint
         if seg != self._segment:
-            self.model.eq_data[self._eq, :5] = mast_polycoef(self.kin, self.fork_height())
+            self.model.eq_data[self._eq, :5] = mast_polycoef(self.kin, h)
             self._segment = seg
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps; raises :class:`SimulationDiverged` on trouble.
+        """Advance ``n`` physics steps, then recompute poses, contacts and sensors at the new
+        state; raises :class:`SimulationDiverged` on trouble.
 
         The inner-mast coupling follows the fork across the mast breakpoint: near it the
         steps are taken one at a time so that the segment switches at the right step.
@@ -178,6 +208,9 @@ class Physics:
             for _ in range(n):
                 self._update_mast_segment()
                 mujoco.mj_step(m, d)
+        # mj_step leaves poses, contacts and sensors at the state *before* its last
+        # integration: bring them to the current state, which sensors and truth read
+        mujoco.mj_forward(m, d)
         self.check()
 
     def check(self) -> None:
