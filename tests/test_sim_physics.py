@@ -54,10 +54,10 @@ def test_carried_loaded_pallet_drifts_less_than_1mm_in_10s():
 
 
 # --------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def wedge_up():
+@pytest.fixture(scope="module", params=["paper-truck-3", "paper-truck-1"], ids=["loaded", "empty"])
+def wedge_up(request):
     """Horizontal fork lowered onto a 4 deg 'up' floor, well past the touchdown."""
-    env = UnloadEnv(load_config(), "paper-truck-3", overrides=["sim.floor.angle_deg=4"])
+    env = UnloadEnv(load_config(), request.param, overrides=["sim.floor.angle_deg=4"])
     obs = env.reset()
     rows = []
     for _ in range(int(8.0 / env.control_period)):  # 0.40 m of lift reference for 0.15 m clearance
@@ -76,6 +76,9 @@ def test_horizontal_fork_wedges_on_4deg_up_surface(wedge_up):
     assert tr.heel_force > 0.2 * W, tr
     assert tr.tip_force > 0.2 * W, tr
     assert tr.limit_switch
+    # ... and it never let go on the way: no chatter of the switch while the pallet turned
+    # on its far edge (a 25 kg pallet chattered with stiffer tine contacts)
+    assert all(r[1].limit_switch for r in rows)
     # the chain went slack: it cannot push the fork down (max_push_n = 0) ...
     assert abs(tr.lift_force) < 1.0
     # ... so the fork stays put over the last 2 s while its reference goes 0.1 m further down

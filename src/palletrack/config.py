@@ -276,6 +276,7 @@ class ContactConfig(_Model):
     solver_iterations: int = Field(ge=1, le=1000)
     solver_tolerance: float = Field(gt=0.0, lt=1e-3)
     solref_time_s: float = PosFloat  # contact stiffness: time constant of the soft contact
+    tine_solref_time_s: float = PosFloat  # softer for tine contacts (the tines have priority)
     tine_friction: float = PosFloat  # steel tine on the pallet's wood
     surface_friction: float = PosFloat  # pallet (and anything else) on the target surface
     load_friction: float = PosFloat  # cabbages among themselves and on the cage

@@ -77,6 +77,7 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     solver_iterations: 100
     solver_tolerance: 1.0e-8
     solref_time_s: 0.01         # soft-contact time constant (>= 2 physics steps)
+    tine_solref_time_s: 0.03    # at 0.01-0.02 a light pallet's edge chattered on a descending tine
     tine_friction: 0.4          # steel on dry wood
     surface_friction: 0.5       # wooden pallet on a steel truck bed / concrete slab
     load_friction: 0.6          # cabbages on each other and on the cage

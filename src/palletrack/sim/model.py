@@ -321,7 +321,7 @@ class _Builder:
         for name, y in (("l", tines.spacing_m / 2.0), ("r", -tines.spacing_m / 2.0)):
             self.geom(fork, f"tine_{name}", (L / 2, w / 2, th / 2), pos=(hx + L / 2, y, hz - th / 2),
                       group=GROUP_TINES, priority="1", friction=tf, density=_v(STEEL_DENSITY),
-                      rgba=(0.2, 0.2, 0.25, 1))
+                      solref=_v(s.contact.tine_solref_time_s, 1.0), rgba=(0.2, 0.2, 0.25, 1))
             # vertical shank of the L-shaped tine, up the carriage
             self.geom(fork, f"shank_{name}", (th / 2, w / 2, 0.3), pos=(hx - th / 2, y, hz - th + 0.3),
                       group=GROUP_TRUCK, collide=False, density=_v(STEEL_DENSITY), rgba=(0.2, 0.2, 0.25, 1))
