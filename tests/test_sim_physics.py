@@ -40,7 +40,7 @@ def T_fork_pallet(env):
 def test_carried_loaded_pallet_drifts_less_than_1mm_in_10s():
     # 500 kg carton on the tines, fork still, 10 s: the pallet must not creep along or off the
     # tines (the pyramidal cone let it creep 8-20 mm on a 3 deg slope; we use elliptic + impratio)
-    env = UnloadEnv(load_config(), "paper-truck-3", overrides=["sim.initial.tilt_deg=-3"])
+    env = UnloadEnv(load_config(), "paper-truck-3", overrides=["sim.initial.tilt_deg=-3"], camera=False)
     env.reset()
     T0 = T_fork_pallet(env)
     for _ in range(500):
@@ -57,7 +57,7 @@ def test_carried_loaded_pallet_drifts_less_than_1mm_in_10s():
 @pytest.fixture(scope="module", params=["paper-truck-3", "paper-truck-1"], ids=["loaded", "empty"])
 def wedge_up(request):
     """Horizontal fork lowered onto a 4 deg 'up' floor, well past the touchdown."""
-    env = UnloadEnv(load_config(), request.param, overrides=["sim.floor.angle_deg=4"])
+    env = UnloadEnv(load_config(), request.param, overrides=["sim.floor.angle_deg=4"], camera=False)
     obs = env.reset()
     rows = []
     for _ in range(int(8.0 / env.control_period)):  # 0.40 m of lift reference for 0.15 m clearance
@@ -99,7 +99,7 @@ def test_fork_tilted_to_the_surface_frees_the_pallet():
     # stop lowering when the switch opens (the lift's lag carries the tines on by about
     # v * tau = 25 mm, into the middle of the 55 mm pocket clearance) and check that
     # nothing touches the tines any more
-    env = UnloadEnv(load_config(), "paper-truck-3", overrides=["sim.floor.angle_deg=4", "sim.initial.tilt_deg=-4"])
+    env = UnloadEnv(load_config(), "paper-truck-3", overrides=["sim.floor.angle_deg=4", "sim.initial.tilt_deg=-4"], camera=False)
     obs = env.reset()
     tilt = math.radians(-4)
     h_off = None
@@ -119,7 +119,7 @@ def test_fork_tilted_to_the_surface_frees_the_pallet():
 def test_down_2deg_horizontal_fork_frees_the_heel_first():
     # on a surface falling 2 deg away from the truck the pallet's near end lands first; the
     # heel leaves the top deck (switch off) while the far end still rests on the tips
-    env = UnloadEnv(load_config(), "paper-truck-4")
+    env = UnloadEnv(load_config(), "paper-truck-4", camera=False)
     obs = env.reset()
     W = weight(env)
     was_on = obs.truth.limit_switch
@@ -140,7 +140,7 @@ def test_down_2deg_horizontal_fork_frees_the_heel_first():
 
 # --------------------------------------------------------------------------------------
 def test_suspension_settles_at_3_deg_with_three_loads_and_4_with_four():
-    env = UnloadEnv(load_config(), "paper-sim-1")
+    env = UnloadEnv(load_config(), "paper-sim-1", camera=False)
     obs = env.reset()
     # three 500 kg loads on the bed: 3.0 deg "up" (negative pitch); +-0.2 deg as the issue asks
     assert math.degrees(obs.truth.surface_pitch) == pytest.approx(-3.0, abs=0.2)
@@ -160,7 +160,10 @@ def test_suspension_settles_at_3_deg_with_three_loads_and_4_with_four():
 @pytest.mark.parametrize("direction, angle", [("up", 4.0), ("down", 2.0), ("up", 0.0)])
 def test_pallet_set_down_on_a_slope_settles_at_its_pitch(direction, angle):
     env = UnloadEnv(
-        load_config(), "paper-truck-3", overrides=[f"sim.surface.direction={direction}", f"sim.floor.angle_deg={angle}"]
+        load_config(),
+        "paper-truck-3",
+        overrides=[f"sim.surface.direction={direction}", f"sim.floor.angle_deg={angle}"],
+        camera=False,
     )
     env.reset()
     ph = env.physics
@@ -186,7 +189,7 @@ def test_scripted_episode_logs_and_drag_metric():
     # hang free in the pockets (0.15 m clearance + 37 mm for the pallet's 2 deg over the tines
     # + 9 mm into the 55 mm - 37 mm free band), then reverse out: nothing touches, nothing drags;
     # and the log must carry the series the plots need
-    env = UnloadEnv(load_config(), "paper-truck-2")
+    env = UnloadEnv(load_config(), "paper-truck-2", camera=False)
     ctrl = ScriptedController(
         [
             Segment(3.92, lift_velocity=-0.05),
@@ -206,4 +209,8 @@ def test_scripted_episode_logs_and_drag_metric():
     assert log.final_truth.tip_clearance > 0.3  # 1.5 m of reversing takes the tips out
     assert log.max_penetration_m < 1e-3
     np.testing.assert_allclose(log.state_odometry[-1], log.truth["chassis_x"][-1], atol=0.03)
+    summary = log.summary()
+    assert summary["end_reason"] == "done" and summary["drag_m"] == log.drag_m
+    assert summary["final_true_relative_tilt_deg"] == pytest.approx(math.degrees(log.final_truth.relative_tilt))
+    assert not log.camera_frame.any()  # camera off: physics only
     env.close()

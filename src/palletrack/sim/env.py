@@ -182,6 +182,7 @@ class UnloadEnv:
     overrides : ``["key.path=value", ...]`` or a mapping, applied last.
     seed : RNG seed (cabbage layout, sensor noise); default: the scenario's seed (or 0).
     camera_backend : overrides ``sim.camera.backend``.
+    camera : False turns the camera off (``obs.cloud`` is always None): physics only.
 
     Usage::
 
@@ -200,6 +201,7 @@ class UnloadEnv:
         overrides: Iterable[str] | Mapping[str, Any] = (),
         seed: int | None = None,
         camera_backend: str | None = None,
+        camera: bool = True,
     ):
         if isinstance(scenario, str):
             scenario = get_scenario(scenario)
@@ -231,6 +233,7 @@ class UnloadEnv:
             invalid_fraction=cam.invalid_fraction,
             raycast_threads=cam.raycast_threads,
         )
+        self.camera_enabled = camera
         self.dt = 1.0 / s.physics_hz
         self.control_period = self.n_control * self.dt
         self._k = 0
@@ -295,8 +298,9 @@ class UnloadEnv:
         self._touchdown_p_S: np.ndarray | None = None
         self._ready = True
         state = self._sample_state()
-        cloud = self._sample_cloud()
-        return Observation(t=0.0, state=state, cloud=cloud, cloud_stamp=0.0, truth=self._truth())
+        cloud = self._sample_cloud() if self.camera_enabled else None
+        return Observation(t=0.0, state=state, cloud=cloud, cloud_stamp=0.0 if cloud is not None else None,
+                           truth=self._truth())
 
     # --- stepping --------------------------------------------------------------------
     def _apply_controls(self) -> None:
@@ -330,12 +334,14 @@ class UnloadEnv:
         k_end = self._k + self.n_control
         state = cloud = stamp = None
         while self._k < k_end:
-            nxt = min(k_end, _next_multiple(self._k, self.n_state), _next_multiple(self._k, self.n_camera))
+            nxt = min(k_end, _next_multiple(self._k, self.n_state))
+            if self.camera_enabled:
+                nxt = min(nxt, _next_multiple(self._k, self.n_camera))
             ph.step(nxt - self._k)
             self._k = nxt
             if self._k % self.n_state == 0:
                 state = self._sample_state()
-            if self._k % self.n_camera == 0:
+            if self._k % self.n_camera == 0 and self.camera_enabled:
                 cloud, stamp = self._sample_cloud(), self.t
         return Observation(t=self.t, state=state, cloud=cloud, cloud_stamp=stamp, truth=self._truth())
 
@@ -433,13 +439,14 @@ def make_env(
     overrides: Iterable[str] | Mapping[str, Any] = (),
     seed: int | None = None,
     camera_backend: str | None = None,
+    camera: bool = True,
 ) -> UnloadEnv:
     """``UnloadEnv(cfg or load_config(), scenario, ...)``."""
     if cfg is None:
         from ..config import load_config
 
         cfg = load_config()
-    return UnloadEnv(cfg, scenario, overrides=overrides, seed=seed, camera_backend=camera_backend)
+    return UnloadEnv(cfg, scenario, overrides=overrides, seed=seed, camera_backend=camera_backend, camera=camera)
 
 
 # --------------------------------------------------------------------------------------
@@ -509,6 +516,30 @@ class EpisodeLog:
     final_displacement_m: float
     max_penetration_m: float
     final_truth: GroundTruth
+
+    def summary(self) -> dict[str, Any]:
+        """The summary as a JSON-friendly dict (SI units; angles also in degrees)."""
+        f = self.final_truth
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "end_reason": self.end_reason,
+            "final_phase": self.final_phase,
+            "halt_reason": self.halt_reason,
+            "duration_s": self.duration_s,
+            "touchdown_time_s": self.touchdown_time_s,
+            "withdraw_start_s": self.withdraw_start_s,
+            "done_time_s": self.done_time_s,
+            "drag_m": self.drag_m,
+            "max_displacement_m": self.max_displacement_m,
+            "final_displacement_m": self.final_displacement_m,
+            "max_penetration_m": self.max_penetration_m,
+            "final_fork_tilt_deg": math.degrees(f.tilt),
+            "final_true_relative_tilt_deg": math.degrees(f.relative_tilt),
+            "final_pallet_pitch_deg": math.degrees(f.pallet_pitch),
+            "final_surface_pitch_deg": math.degrees(f.surface_pitch),
+            "final_tip_clearance_m": f.tip_clearance,
+        }
 
     def displacement_since(self, t0: float) -> float:
         """Largest in-plane distance (m) the pallet moved on the surface after ``t0``,
