@@ -260,6 +260,10 @@ def test_sim_config_cross_checks_name_their_keys():
         UnloadEnv(load_config(overrides=["sim.initial.tilt_deg=9"]))
     with pytest.raises(ConfigError, match="sim.load.kind"):
         load_config(overrides=["sim.load.kind=bricks"])
+    with pytest.raises(ConfigError, match="sim.min_settle_s"):
+        load_config(overrides=["sim.min_settle_s=9"])
+    with pytest.raises(ConfigError, match="sim.bogus: unknown key"):
+        load_config(overrides=["sim.bogus=1"])
 
 
 @pytest.mark.parametrize("name", scenario_names())

@@ -440,6 +440,7 @@ class SimConfig(_Model):
     settle_s: float = NonNegFloat  # at most this much physics before t = 0, so contacts and loads settle
     min_settle_s: float = NonNegFloat
     settle_speed_m_s: float = PosFloat  # settled: free bodies slower than this for 0.2 s
+    touchdown_force_n: float = PosFloat  # pallet-surface force that counts as touching down
     contact: ContactConfig
     lift: LiftActuatorConfig
     tilt: TiltActuatorConfig
@@ -467,6 +468,10 @@ class SimConfig(_Model):
                 )
         if self.truck_state_hz > self.control_hz:
             problems.append("sim.truck_state_hz: must not exceed sim.control_hz (states arrive at control steps)")
+        if self.min_settle_s > self.settle_s:
+            problems.append("sim.min_settle_s: must not exceed sim.settle_s")
+        if self.physics_hz < 2 * self.control_hz:
+            problems.append("sim.physics_hz: must be at least twice sim.control_hz")
         if problems:
             raise _CrossFieldError(problems)
         return self

@@ -69,6 +69,7 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
   settle_s: 4.0                 # physics run before t = 0 (contacts, suspension, cabbages settle), at most
   min_settle_s: 0.5             # at least
   settle_speed_m_s: 0.005       # settled once the pallet, cabbages and bed move slower than this for 0.2 s
+  touchdown_force_n: 10.0       # the pallet has touched down once the surface pushes back this hard
   contact:
     integrator: discrete        # implicit in position: stiff servos pressing on contacts stay stable
     cone: elliptic              # the default pyramidal cone let pallets creep on slopes

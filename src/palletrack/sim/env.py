@@ -65,7 +65,7 @@ class GroundTruth:
     - ``height_offset``: how far the pallet's top sits above where the fork would carry it
       (z in o; ~0 while carried, grows once the pallet rests and the fork goes on down);
     - ``touched_down``/``touchdown_time``: whether (since when) the pallet has touched the target
-      surface; ``pallet_displacement``: in-plane travel (m) of the pallet's bottom centre on the
+      surface (first pallet-surface force above ``sim.touchdown_force_n``); ``pallet_displacement``: in-plane travel (m) of the pallet's bottom centre on the
       surface since touchdown (0 before) -- the drag metric; ``pallet_displacement_xy``: the
       same as a vector in the surface frame (x along the surface away from the truck);
     - ``tip_clearance``: how far the fork tips are behind the pallet's near face, along the
@@ -383,7 +383,7 @@ class UnloadEnv:
         T_W_S = ph.T_W_surface()
         bottom_W = se3.transform_points(T_W_pallet, np.array([[0.0, 0.0, -p.height_m]]))[0]
         p_S = se3.transform_points(se3.invert(T_W_S), bottom_W[None])[0]
-        if self._touchdown_time is None and c.pallet_surface_n > self.cfg.sim.limit_switch.threshold_n:
+        if self._touchdown_time is None and c.pallet_surface_n > self.cfg.sim.touchdown_force_n:
             self._touchdown_time = self.t
             self._touchdown_p_S = p_S
         if self._touchdown_p_S is not None:
