@@ -214,3 +214,19 @@ def test_scripted_episode_logs_and_drag_metric():
     assert summary["final_true_relative_tilt_deg"] == pytest.approx(math.degrees(log.final_truth.relative_tilt))
     assert not log.camera_frame.any()  # camera off: physics only
     env.close()
+
+
+def test_limit_switch_feels_only_the_top_of_the_tines():
+    # lower the fork through a pallet set down on a level floor until the tines rest on the
+    # bottom boards: the heel then bears from below, which a switch under the top deck must not
+    # feel (MuJoCo's touch sensor re-projects contacts along their normals; make sure it does
+    # not pick up the bottom face)
+    env = UnloadEnv(load_config(), "flat-carton", camera=False)
+    obs = env.reset()
+    for _ in range(int(8.0 / env.control_period)):
+        obs = env.step(lower(-0.05))
+    tr = obs.truth
+    assert tr.touched_down and tr.heel_force > 500.0, tr  # the 300 kg fork rests on the bottom boards
+    assert abs(tr.lift_force) < 1.0  # chain slack
+    assert not tr.limit_switch and tr.switch_force < 1.0
+    env.close()

@@ -182,7 +182,7 @@ class UnloadEnv:
     overrides : ``["key.path=value", ...]`` or a mapping, applied last.
     seed : RNG seed (cabbage layout, sensor noise); default: the scenario's seed (or 0).
     camera_backend : overrides ``sim.camera.backend``.
-    camera : False turns the camera off (``obs.cloud`` is always None): physics only.
+    camera : False leaves the camera out (``env.camera`` is None, ``obs.cloud`` always None).
 
     Usage::
 
@@ -223,16 +223,18 @@ class UnloadEnv:
         self.kin = self.scene.kin
         self.intrinsics = make_camera(cfg)
         cam = s.camera
-        self.camera = DepthCamera(
-            self.physics.model,
-            self.physics.data,
-            self.intrinsics,
-            backend=camera_backend or cam.backend,
-            noise_sigma_m=cam.noise_sigma_m,
-            noise_sigma_fraction=cam.noise_sigma_fraction,
-            invalid_fraction=cam.invalid_fraction,
-            raycast_threads=cam.raycast_threads,
-        )
+        self.camera: DepthCamera | None = None
+        if camera:
+            self.camera = DepthCamera(
+                self.physics.model,
+                self.physics.data,
+                self.intrinsics,
+                backend=camera_backend or cam.backend,
+                noise_sigma_m=cam.noise_sigma_m,
+                noise_sigma_fraction=cam.noise_sigma_fraction,
+                invalid_fraction=cam.invalid_fraction,
+                raycast_threads=cam.raycast_threads,
+            )
         self.camera_enabled = camera
         self.dt = 1.0 / s.physics_hz
         self.control_period = self.n_control * self.dt
@@ -241,7 +243,8 @@ class UnloadEnv:
 
     # --- life cycle ------------------------------------------------------------------
     def close(self) -> None:
-        self.camera.close()
+        if self.camera is not None:
+            self.camera.close()
 
     def __enter__(self) -> "UnloadEnv":
         return self

@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from ..config import Config, ConfigError
-from ..kinematics import ForkState, TruckKinematics, make_kinematics, se3
+from ..kinematics import ForkState, TruckKinematics, make_camera, make_kinematics, se3
 
 __all__ = [
     "GROUP_SCENE",
@@ -288,7 +288,7 @@ class _Builder:
         # MuJoCo cameras look along -z with +y up: the optical frame turned half a turn about x.
         R_cam = T_inr_C[:3, :3] @ se3.rot_x(math.pi)[:3, :3]
         cam = self.cfg.camera
-        intr = self.camera_intrinsics()
+        intr = make_camera(self.cfg)
         pixel = 1e-5  # any sensor pixel pitch: only the ratios focal/pitch matter
         ET.SubElement(
             inner,
@@ -333,11 +333,6 @@ class _Builder:
         # load backrest just behind the heel: stops a pallet sliding back off the tines
         self.geom(fork, "backrest", (0.02, 0.55, 0.4), pos=(hx - th - 0.02, 0, hz + 0.4), group=GROUP_TRUCK,
                   priority="1", friction=tf, mass="40", rgba=truck_rgba)
-
-    def camera_intrinsics(self):
-        from ..kinematics import make_camera
-
-        return make_camera(self.cfg)
 
     def pallet(self, T_W_pallet: np.ndarray):
         """The JIS T11 pallet (frame: centre of the top surface) and the load on it."""
