@@ -288,3 +288,27 @@ def test_every_scenario_builds_settles_and_holds_still(name):
     assert obs.cloud is not None and np.isfinite(obs.cloud[..., 2]).mean() > 0.5
     assert sc.max_duration_s > 0
     env.close()
+
+
+def test_run_episode_with_camera_logs_frames_but_keeps_no_clouds():
+    from palletrack.sim import ScriptedController, Segment, run_episode
+
+    seen = []
+
+    class Keep:
+        def on_reset(self, env, obs):
+            seen.append(("reset", obs.cloud is not None))
+
+        def on_step(self, obs, command):
+            seen.append(("step", obs.cloud is not None))
+
+        def on_end(self, log):
+            seen.append(("end", log.end_reason))
+
+    env = UnloadEnv(load_config(), "flat-carton", overrides=["camera.rate_hz=10"], camera_backend="raycast")
+    log = run_episode(env, ScriptedController([Segment(1.0, lift_velocity=-0.05)]), max_time_s=5.0, recorder=Keep())
+    assert log.end_reason == "done" and log.duration_s == pytest.approx(1.5)  # 1 s + 0.5 s tail
+    assert log.camera_frame.sum() == sum(1 for kind, f in seen if kind == "step" and f) == 16  # t = 0, 0.1, ..., 1.5
+    np.testing.assert_allclose(log.camera_stamp[log.camera_frame], np.arange(16) * 0.1, atol=1e-9)
+    assert seen[0] == ("reset", True) and seen[-1] == ("end", "done")
+    env.close()

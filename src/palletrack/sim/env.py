@@ -557,11 +557,15 @@ class EpisodeLog:
 
 
 class _Rows:
+    """What the log keeps of each step: everything but the point cloud (4.4 MB a frame)."""
+
     def __init__(self):
         self.rows: list[tuple[Observation, ForkCommand]] = []
 
     def add(self, obs: Observation, cmd: ForkCommand) -> None:
-        self.rows.append((obs, cmd))
+        has_frame = obs.cloud is not None
+        light = Observation(t=obs.t, state=obs.state, cloud=None, cloud_stamp=obs.cloud_stamp, truth=obs.truth)
+        self.rows.append((light, cmd, has_frame))
 
 
 def run_episode(
@@ -613,7 +617,8 @@ def run_episode(
     return log
 
 
-def _make_log(env: UnloadEnv, rows, end_reason: str, final_cmd: ForkCommand) -> EpisodeLog:
+def _make_log(env: UnloadEnv, rows3, end_reason: str, final_cmd: ForkCommand) -> EpisodeLog:
+    rows = [(o, c) for o, c, _ in rows3]
     n = len(rows)
     t = np.array([o.t for o, _ in rows])
     truth = {k: np.array([getattr(o.truth, k) for o, _ in rows], dtype=np.float64) for k in _TRUTH_SERIES}
@@ -639,7 +644,7 @@ def _make_log(env: UnloadEnv, rows, end_reason: str, final_cmd: ForkCommand) -> 
         state_odometry=state_series("odometry"),
         state_limit_switch=np.array([bool(o.state.limit_switch) if o.state is not None else False for o, _ in rows]),
         state_valid=np.array([o.state is not None for o, _ in rows], dtype=bool),
-        camera_frame=np.array([o.cloud is not None for o, _ in rows], dtype=bool),
+        camera_frame=np.array([f for _, _, f in rows3], dtype=bool),
         camera_stamp=np.array([o.cloud_stamp if o.cloud_stamp is not None else np.nan for o, _ in rows]),
         cmd_lift_velocity=np.array([c.lift_velocity for _, c in rows]),
         cmd_tilt_reference=np.array([c.tilt_reference for _, c in rows]),

@@ -93,7 +93,15 @@ def scenario_config(
 # the paper's cases
 # --------------------------------------------------------------------------------------
 # The paper's tracking ran with point clouds at 5 Hz (simulation and real truck).
-_PAPER_COMMON = {"camera.rate_hz": 5.0, "sim.initial.pallet_clearance_m": 0.15, "sim.initial.tilt_deg": 0.0}
+_PAPER_COMMON = {
+    "camera.rate_hz": 5.0,
+    # the initial state: pallet 0.15 m above the surface, fork level, reach out 0.1 m, chassis
+    # where the surface layout expects it
+    "sim.initial.pallet_clearance_m": 0.15,
+    "sim.initial.tilt_deg": 0.0,
+    "sim.initial.reach_m": 0.1,
+    "sim.initial.chassis_x_m": 0.0,
+}
 _BED_UP_CARTON = {
     **_PAPER_COMMON,
     "sim.surface.kind": "bed",
