@@ -521,11 +521,12 @@ def mast_polycoef(kin: TruckKinematics, fork_height: float) -> tuple[float, floa
 
 
 def _pallet_mass_and_com(cfg: Config) -> tuple[float, np.ndarray]:
-    """Mass and centre of mass (pallet frame) of the pallet with its load, analytically
-    from the same boxes the builder writes (cabbages: where they are stacked)."""
+    """Mass and centre of mass (pallet frame) of the pallet with its load, from the boxes the
+    builder writes; the cage's and the cabbages' heights are estimates (they only tilt the
+    lever arm of the bed calibration by ~h sin(4 deg), a few millimetres)."""
     p, s = cfg.pallet, cfg.sim
     masses = [p.mass_kg]
-    coms = [np.array([0.0, 0.0, -p.height_m / 2])]  # close enough: the decks are symmetric
+    coms = [np.array([0.0, 0.0, -p.height_m / 2])]  # the decks are alike: about mid-height
     if s.load.kind == "carton":
         masses.append(s.load.carton.mass_kg)
         coms.append(np.array([0.0, 0.0, s.load.carton.size_m[2] / 2]))
@@ -550,7 +551,7 @@ def initial_fork_height(kin: TruckKinematics, surface: SurfaceLayout, chassis_x:
                                                                   limit_switch=True))
     c_W = se3.transform_points(T_W_P, corners_P)
     gap = np.min(c_W[:, 2] - surface.height_at(c_W[:, 0]))
-    return h_ref + (clearance - gap)
+    return float(h_ref + (clearance - gap))
 
 
 def build_scene(cfg: Config, seed: int = 0) -> Scene:
@@ -588,9 +589,13 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
         model = mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # a config that MuJoCo refuses is a config error, but say it loudly
         raise RuntimeError(f"generated MJCF does not compile: {exc}") from exc
-    carried = pallet_mass
     if s.surface.kind == "bed":
-        _set_bed_damping(model, surface, s.bed.damping_ratio)
+        # the damper needs the compiled inertia: write it into the MJCF and compile again,
+        # so that `xml` is exactly the model
+        damping = _bed_damping(model, surface, s.bed.damping_ratio)
+        b.root.find(".//joint[@name='bed']").set("damping", _v(damping))
+        xml = ET.tostring(b.root, encoding="unicode")
+        model = mujoco.MjModel.from_xml_string(xml)
     layout = SceneLayout(
         T_W_o0=T_W_o0,
         state0=state0,
@@ -599,13 +604,14 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
         cabbage_semi_axes=cab_axes,
         surface=surface,
         landing_x_W=landing_x,
-        carried_mass=carried,
+        carried_mass=pallet_mass,
     )
     return Scene(xml=xml, model=model, layout=layout, cfg=cfg, kin=kin)
 
 
-def _set_bed_damping(model: mujoco.MjModel, surface: SurfaceLayout, ratio: float) -> None:
-    """Damper for the given damping ratio, from the bed's inertia about its hinge (bed + loads)."""
+def _bed_damping(model: mujoco.MjModel, surface: SurfaceLayout, ratio: float) -> float:
+    """Damper (N m s/rad) for the given damping ratio, from the bed's inertia about its hinge
+    (bed and its loads, as compiled)."""
     data = mujoco.MjData(model)
     jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "bed")
     data.qpos[model.jnt_qposadr[jid]] = surface.bed_q0
@@ -613,5 +619,4 @@ def _set_bed_damping(model: mujoco.MjModel, surface: SurfaceLayout, ratio: float
     M = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, M)
     dof = model.jnt_dofadr[jid]
-    inertia = M[dof, dof]
-    model.dof_damping[dof] = 2.0 * ratio * math.sqrt(surface.stiffness * inertia)
+    return 2.0 * ratio * math.sqrt(surface.stiffness * M[dof, dof])
