@@ -201,8 +201,9 @@ def test_same_seed_same_episode_and_seed_matters():
     assert not np.array_equal(a[2], c[2])
 
 
-def test_a_diverging_simulation_raises():
-    env = UnloadEnv(load_config(), "flat-carton")
+def test_a_diverging_simulation_raises(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working directory
+    env = UnloadEnv(load_config(), "flat-carton", camera=False)
     env.reset()
     env.physics.data.qvel[env.physics._pallet_vadr] = np.nan
     with pytest.raises(SimulationDiverged):
