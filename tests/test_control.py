@@ -130,6 +130,7 @@ def test_withdrawal_follows_the_fork_tilt_line(tilt_deg):
     ctl.mem.tilt_reference = tilt
     ctl.mem.estimate = est(0.0)
     ctl.mem.estimate_t = 0.0
+    ctl.mem.aligned = [h0] * ctl.params.aligned_frames
     h, odo, dt = h0, 0.0, 0.02
     errors = []
     for k in range(1, 2000):
@@ -286,3 +287,29 @@ def test_params_from_config_are_si():
     p = ControllerParams.from_config(load_config().controller)
     assert p.tilt_threshold == pytest.approx(0.25 * DEG)
     assert p.max_roll == pytest.approx(2.0 * DEG)
+
+
+def test_down_slope_pitfall_first_frame_after_release_is_not_enough():
+    # On a "down" surface the switch opens before the pallet has turned: the first frame after
+    # release can still say "parallel". One such frame must not start the withdrawal.
+    ctl, tracker = make(FakeWorld(0.0), release_extra_descent=0.0, aligned_frames=2)
+    ctl.step(0.0, state(h=1.0), CLOUD)
+    ctl.step(0.02, state(h=0.99, switch=False), None)
+    assert ctl.phase is Phase.ALIGNING
+    tracker.override = [est(0.1)]
+    assert ctl.step(0.04, state(h=0.985, switch=False), CLOUD).phase is Phase.ALIGNING
+    tracker.override = [est(0.9)]  # the lift's lag carried the fork on down: now it shows
+    cmd = ctl.step(0.24, state(h=0.984, switch=False), CLOUD)
+    assert cmd.phase is Phase.ALIGNING and cmd.tilt_reference == pytest.approx(0.9 * DEG)
+
+
+def test_aligned_frames_must_come_with_the_fork_standing_still():
+    ctl, tracker = make(FakeWorld(0.0), release_extra_descent=0.0, aligned_frames=2, stall_min_motion=0.003)
+    ctl.step(0.0, state(h=1.0), CLOUD)
+    ctl.step(0.02, state(h=0.99, switch=False), None)
+    tracker.override = [est(0.1), est(0.1), est(0.1)]
+    assert ctl.step(0.04, state(h=0.985, switch=False), CLOUD).phase is Phase.ALIGNING
+    # still sinking 5 mm between frames: not settled, count restarts
+    assert ctl.step(0.24, state(h=0.980, switch=False), CLOUD).phase is Phase.ALIGNING
+    # settled: second consecutive aligned frame at the same height -> withdraw
+    assert ctl.step(0.44, state(h=0.9795, switch=False), CLOUD).phase is Phase.WITHDRAWING

@@ -23,10 +23,10 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _load(args):
+def _load(args, with_overrides: bool = True):
     from .config import load_config
 
-    return load_config(args.config, args.overrides)
+    return load_config(args.config, args.overrides if with_overrides else ())
 
 
 def cmd_config(args) -> int:
@@ -75,10 +75,11 @@ def _report(results, out: Path) -> None:
 def cmd_reproduce(args) -> int:
     from .experiments.runner import PAPER_SCENARIOS, reproduce
 
-    cfg = _load(args)
+    # --set goes on top of each scenario's own overrides, so it is passed separately
+    cfg = _load(args, with_overrides=False)
     names = args.scenarios or PAPER_SCENARIOS
     bars = _progress_factory(not args.no_progress)
-    results = reproduce(cfg, args.out, names, on_run=bars)
+    results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars)
     _report(results, args.out)
     return 0
 
@@ -86,11 +87,11 @@ def cmd_reproduce(args) -> int:
 def cmd_simulate(args) -> int:
     from .experiments.runner import run_scenario, write_results
 
-    cfg = _load(args)
+    cfg = _load(args, with_overrides=False)
     bars = _progress_factory(not args.no_progress)
     r = run_scenario(cfg, args.scenario, controller=args.controller, seed=args.seed,
-                     on_progress=bars(args.scenario) if bars else None)
-    write_results([r], args.out, cfg.controller.tilt_threshold_deg)
+                     extra_overrides=args.overrides, on_progress=bars(args.scenario) if bars else None)
+    write_results([r], args.out)
     _report([r], args.out)
     return 0
 

@@ -194,6 +194,7 @@ class ControllerConfig(_Model):
     stall_min_motion_m: float = PosFloat
     alternate_tilt_and_height: bool = False
     tilt_settle_deg: float = PosFloat
+    aligned_frames_required: int = Field(ge=1)
     max_invalid_frames: int = Field(ge=1)
     stale_timeout_s: float = PosFloat
     camera_timeout_s: float = PosFloat

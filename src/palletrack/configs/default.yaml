@@ -63,6 +63,7 @@ controller:
   stall_min_motion_m: 0.003     #   switch still on: halt (the chain cannot push the fork down)
   alternate_tilt_and_height: false  # hold the lift while the tilt moves (staircase)
   tilt_settle_deg: 0.1          # tilt within this of its reference counts as settled
+  aligned_frames_required: 2    # consecutive aligned frames (after release, fork still) to withdraw
   max_invalid_frames: 5         # consecutive invalid tracking frames before a halt
   stale_timeout_s: 0.5          # no truck state for this long: halt
   camera_timeout_s: 1.0         # no camera frame for this long while tracking is needed: halt

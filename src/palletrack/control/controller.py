@@ -15,7 +15,8 @@ Phases::
   (the paper's rule for imprecise hydraulics). Optionally hold the lift while the tilt
   moves (the staircase of the paper's real-truck plot).
 - When the limit switch turns off, keep lowering ``release_extra_descent_m`` for clearance,
-  then withdraw only once ``|relative_tilt|`` is below the threshold; until then keep
+  then withdraw only once ``aligned_frames`` consecutive frames taken after that, with the
+  fork standing still, say ``|relative_tilt|`` is below the threshold; until then keep
   re-aiming the tilt (ALIGNING: the paper's down-slope cases align after the switch).
 - WITHDRAWING: the target is the line through the heel at that moment with the fork's
   current tilt; the truck reverses at constant speed; odometry gives the withdrawn length;
@@ -72,6 +73,7 @@ class ControllerParams:
     stall_min_motion: float = 0.003
     alternate_tilt_and_height: bool = False
     tilt_settle: float = math.radians(0.1)
+    aligned_frames: int = 2
     max_invalid_frames: int = 5
     stale_timeout: float = 0.5
     camera_timeout: float = 1.0
@@ -94,6 +96,7 @@ class ControllerParams:
             stall_min_motion=c.stall_min_motion_m,
             alternate_tilt_and_height=c.alternate_tilt_and_height,
             tilt_settle=c.tilt_settle,
+            aligned_frames=c.aligned_frames_required,
             max_invalid_frames=c.max_invalid_frames,
             stale_timeout=c.stale_timeout_s,
             camera_timeout=c.camera_timeout_s,
@@ -130,6 +133,7 @@ class _Memory:
     estimate_t: float = -math.inf
     tracking: bool = False
     release_height: float | None = None
+    aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
     line: tuple[float, float, float] | None = None  # (odometry, height, tilt) at withdrawal start
@@ -258,9 +262,19 @@ class UnloadController:
                 f"pallet roll relative to the fork {math.degrees(est.relative_roll):.2f} deg exceeds "
                 f"{math.degrees(self.params.max_roll):.2f} deg (the fork cannot roll)",
             )
-        if self.adjusts_tilt and abs(est.relative_tilt) > self.params.tilt_threshold:
+        within = abs(est.relative_tilt) <= self.params.tilt_threshold
+        if self.adjusts_tilt and not within:
             ref = float(np.clip(s.tilt + est.relative_tilt, self._tilt_lo, self._tilt_hi))
             m.tilt_reference = ref
+        # Aligned frames count only once released, and only while the fork stands still: on a
+        # "down" surface the switch opens before the pallet has turned, and the lift's lag
+        # carries the fork on down for a while after it is told to stop.
+        if self.phase is Phase.ALIGNING and within:
+            if m.aligned and abs(m.aligned[-1] - s.fork_height) > self.params.stall_min_motion:
+                m.aligned.clear()
+            m.aligned.append(s.fork_height)
+        else:
+            m.aligned.clear()
         return None
 
     def _fresh_estimate(self, t: float) -> TrackingEstimate | None:
@@ -334,8 +348,8 @@ class UnloadController:
             m.stall_ref = (t, s.fork_height)
             return self._command(info, -p.lower_speed, 0.0)
         if self.adjusts_tilt:
-            est = self._fresh_estimate(t)
-            if est is None or abs(est.relative_tilt) > p.tilt_threshold or abs(m.tilt_reference - s.tilt) > p.tilt_settle:
+            aligned = len(m.aligned) >= p.aligned_frames and self._fresh_estimate(t) is not None
+            if not aligned or abs(m.tilt_reference - s.tilt) > p.tilt_settle:
                 return self._command(info, 0.0, 0.0)
         self._start_withdrawal(info, t, s)
         return self._withdrawing(info, t, s)

@@ -154,14 +154,14 @@ def summarize(trace: Trace, ctl, kind: str, name: str, seed: int, wall: float) -
     )
 
 
-def write_results(results: Iterable[RunResult], out: Path, threshold_deg: float) -> Path:
+def write_results(results: Iterable[RunResult], out: Path) -> Path:
     """results.json, the effective config of each run and a PNG per run."""
     out.mkdir(parents=True, exist_ok=True)
     results = list(results)
     records = []
     for r in results:
         stem = f"{r.record.scenario}_{r.record.controller}"
-        plot_run(r.trace, r.record, out / f"{stem}.png", threshold_deg)
+        plot_run(r.trace, r.record, out / f"{stem}.png", r.config.controller.tilt_threshold_deg)
         (out / f"{stem}.config.yaml").write_text(config_to_yaml(r.config))
         records.append(r.record.to_json())
     path = out / "results.json"
@@ -181,8 +181,7 @@ def reproduce(
     for name in names:
         progress = on_run(name) if on_run is not None else None
         results.append(run_scenario(base_cfg, name, extra_overrides=extra_overrides, on_progress=progress))
-    thr = base_cfg.controller.tilt_threshold_deg
-    write_results(results, out, thr)
+    write_results(results, out)
     sims = [(r.trace, r.record) for r in results if r.record.scenario.startswith("paper-sim")]
     trucks = [(r.trace, r.record) for r in results if r.record.scenario.startswith("paper-truck")]
     if sims:
