@@ -1,0 +1,38 @@
+"""A self-contained synthetic depth camera for tests and benchmarks (no simulator).
+
+Numpy ray casting of axis-aligned boxes and spheres given in the pallet frame (deck boards,
+stringers, bottom deck, a carton load, an irregular load of spheres) and a support plane,
+seen by the configured depth camera on the inner mast. Output: organized ``(H, W, 3)``
+float32 clouds in the camera optical frame, NaN for invalid pixels, with depth noise,
+random invalid pixels and mixed ("flying") pixels at depth edges.
+"""
+
+from .scene import (
+    LOADS,
+    Plane,
+    SceneModel,
+    displaced_pallet_pose,
+    ground_plane,
+    pallet_model,
+    support_plane,
+)
+from .sequence import GroundTruth, SyntheticFrame, descent_sequence, ground_truth
+from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
+
+__all__ = [
+    "LOADS",
+    "Plane",
+    "SceneModel",
+    "pallet_model",
+    "ground_plane",
+    "support_plane",
+    "displaced_pallet_pose",
+    "DepthNoise",
+    "NO_NOISE",
+    "SyntheticDepthCamera",
+    "make_synthetic_camera",
+    "GroundTruth",
+    "ground_truth",
+    "SyntheticFrame",
+    "descent_sequence",
+]

@@ -1,0 +1,103 @@
+"""Ground truth and scripted sequences for tests and benchmarks.
+
+:func:`ground_truth` says what a perfect tracker would report for a known pallet pose;
+:func:`descent_sequence` scripts a descent: the fork goes down at a constant speed, the
+pallet lands on an inclined surface, tips onto it while the fork keeps going down, and the
+fork tilt follows the pallet part of the way. The motion is kinematic (no physics): what
+matters here is that every frame has a known pallet pose and frame-to-frame motion of the
+size the tracker meets at camera rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from ..kinematics import ForkState, TruckKinematics, se3
+from .camera import SyntheticDepthCamera
+from .scene import Plane, SceneModel, displaced_pallet_pose, ground_plane, support_plane
+
+__all__ = ["GroundTruth", "ground_truth", "SyntheticFrame", "descent_sequence"]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the tracker should report (radians, metres), from the true pallet pose."""
+
+    relative_tilt: float
+    pallet_tilt_change: float
+    height_offset: float
+    relative_roll: float
+
+
+def ground_truth(kin: TruckKinematics, state: ForkState, state0: ForkState, T_o_pallet: np.ndarray) -> GroundTruth:
+    """Truth for a pallet at ``T_o_pallet`` when the fork is at ``state`` (``state0``: at
+    ``start``, when the pallet lay flat on the fork)."""
+    T_fork_pallet = se3.invert(kin.T_o_fork(state)) @ T_o_pallet
+    return GroundTruth(
+        relative_tilt=se3.pitch(T_fork_pallet),
+        pallet_tilt_change=se3.pitch(T_o_pallet) - se3.pitch(kin.T_o_pallet(state0)),
+        height_offset=float(T_o_pallet[2, 3] - kin.T_o_pallet(state)[2, 3]),
+        relative_roll=se3.roll(T_fork_pallet),
+    )
+
+
+@dataclass(frozen=True)
+class SyntheticFrame:
+    """One rendered frame: the organized cloud, the truck state, the true pallet pose."""
+
+    points_C: np.ndarray
+    state: ForkState
+    T_o_pallet: np.ndarray
+    truth: GroundTruth
+    planes: tuple[Plane, ...] = field(default=(), repr=False)
+
+
+def descent_sequence(
+    kin: TruckKinematics,
+    camera: SyntheticDepthCamera,
+    model: SceneModel,
+    pallet_height: float,
+    *,
+    start_height: float = 1.2,
+    descent: float = 0.3,
+    speed: float = 0.05,
+    rate_hz: float = 30.0,
+    landing_fraction: float = 0.4,
+    surface_pitch: float = math.radians(-3.0),
+    settle_descent: float = 0.08,
+    tilt_follow: float = 0.5,
+    reach: float = 0.1,
+) -> Iterator[SyntheticFrame]:
+    """Frames of a descent of ``descent`` metres at ``speed`` m/s seen at ``rate_hz``.
+
+    The pallet is carried flat until ``landing_fraction`` of the descent, when its far
+    bottom edge touches the inclined surface (pitch ``surface_pitch`` in o); it then tips
+    about that edge onto the surface over the next ``settle_descent`` metres of fork travel
+    (keep ``settle_descent`` above ``length * sin|surface_pitch|``, or the pallet's near end
+    would sink faster than the fork) and stays put in o while the fork goes on down
+    (``height_offset`` grows). The fork tilt moves ``tilt_follow`` of the way
+    to the surface pitch over the same stretch. The first frame is the one to ``start`` on.
+    """
+    n = int(round(descent / speed * rate_hz)) + 1
+    h_land = start_height - landing_fraction * descent
+    state0 = ForkState(reach=reach, fork_height=start_height, tilt=0.0, limit_switch=True, stamp=0.0)
+    T_o_landed = kin.T_o_pallet(ForkState(reach=reach, fork_height=h_land, tilt=0.0, limit_switch=True))
+    pivot = dict(pivot_x=kin.pallet.length / 2.0, pivot_z=-pallet_height)  # far bottom edge
+
+    def landed(s: float) -> np.ndarray:
+        return displaced_pallet_pose(T_o_landed, s * surface_pitch, 0.0, **pivot)
+
+    planes = (support_plane(landed(1.0), pallet_height),)  # the inclined surface, there all along
+    for k in range(n):
+        t = k / rate_hz
+        h = start_height - speed * t
+        s = 0.0 if h > h_land else min((h_land - h) / settle_descent, 1.0)
+        tilt = tilt_follow * surface_pitch * s
+        state = ForkState(reach=reach, fork_height=h, tilt=tilt, limit_switch=s < 1.0, stamp=t)
+        T_o_pallet = kin.T_o_pallet(state) if h > h_land else landed(s)
+        points_C = camera.render(kin.T_o_rgbd(state), model, T_o_pallet, planes)
+        yield SyntheticFrame(points_C, state, T_o_pallet, ground_truth(kin, state, state0, T_o_pallet), planes)
