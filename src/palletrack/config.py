@@ -16,7 +16,7 @@ import re
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Literal, Mapping
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -173,12 +173,45 @@ class TrackerConfig(_Model):
     crop_below_top_m: float = NonNegFloat
     crop_margin_m: float = NonNegFloat
     num_threads: int = Field(ge=1, le=64)
+    num_measured_points: int = Field(gt=0)
+    track_margin_m: float = NonNegFloat
+    denoise_jump_m: float = NonNegFloat
+    denoise_min_support: int = Field(ge=1, le=9)
+    registration_type: Literal["GICP", "PLANE_ICP"]
+    locked_dofs: tuple[Literal["roll", "pitch", "yaw", "x", "y", "z"], ...]
+    coarse_max_correspondence_m: float = PosFloat
+    fine_max_correspondence_m: float = PosFloat
+    robust_scale_m: float = PosFloat
+    max_iterations: int = Field(ge=1, le=1000)
+    rotation_epsilon_deg: float = PosFloat
+    translation_epsilon_m: float = PosFloat
+    num_neighbors: int = Field(ge=5, le=100)
+    min_fitness: float = Field(ge=0.0, le=1.0)
+    max_correction_m: float = PosFloat
+    max_correction_deg: float = Field(gt=0.0, le=90.0)
+    warm_start: bool
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":
         if self.min_points > self.num_points:
             raise ValueError("min_points: must be <= num_points")
+        if self.min_points > self.num_measured_points:
+            raise ValueError("min_points: must be <= num_measured_points")
+        if self.fine_max_correspondence_m > self.coarse_max_correspondence_m:
+            raise ValueError("fine_max_correspondence_m: must be <= coarse_max_correspondence_m")
+        if self.locked_dofs and self.registration_type != "PLANE_ICP":
+            raise ValueError("locked_dofs: only the PLANE_ICP solver can lock degrees of freedom; use [] with GICP")
+        if len(set(self.locked_dofs)) >= 6:
+            raise ValueError("locked_dofs: at least one degree of freedom must stay free")
         return self
+
+    @property
+    def rotation_epsilon(self) -> float:
+        return math.radians(self.rotation_epsilon_deg)
+
+    @property
+    def max_correction(self) -> float:
+        return math.radians(self.max_correction_deg)
 
 
 class ControllerConfig(_Model):

@@ -50,6 +50,23 @@ tracker:
   crop_below_top_m: 0.03        # and its depth below it
   crop_margin_m: 0.05           # horizontal margin around the pallet footprint
   num_threads: 2
+  num_measured_points: 7000     # points of each frame registered onto the reference
+  track_margin_m: 0.05          # update crop: the reference's bounding box (pallet frame) grown by this
+  denoise_jump_m: 0.02          # edge-aware 3x3 depth smoothing of organized clouds (0: off)
+  denoise_min_support: 5        # of 9 pixels within the jump, else dropped (flying pixels)
+  registration_type: PLANE_ICP  # PLANE_ICP or GICP (README "Tracker" says why)
+  locked_dofs: [y, yaw]         # pallet DoFs held at the prediction (unobservable from above); [] = small_gicp 6-DoF
+  coarse_max_correspondence_m: 0.10  # first ICP stage: pulls the reference in from the prediction
+  fine_max_correspondence_m: 0.03    # second stage: rejects floor, flying pixels, unseen surfaces
+  robust_scale_m: 0.01          # Geman-McClure scale of the second stage (constrained solver)
+  max_iterations: 50            # per stage
+  rotation_epsilon_deg: 0.001   # stop when the last update rotates less than this ...
+  translation_epsilon_m: 1.0e-5 # ... and translates less than this (far below the accuracy wanted)
+  num_neighbors: 20             # for normals/covariances
+  min_fitness: 0.5              # share of measured points near the registered reference
+  max_correction_m: 0.30        # a larger correction than this is a divergence
+  max_correction_deg: 15.0
+  warm_start: true              # start ICP from the last valid correction (else the prediction alone)
 
 controller:
   tilt_threshold_deg: 0.25      # |pallet - fork angle| above this: re-aim the tilt

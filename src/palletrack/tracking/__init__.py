@@ -1,5 +1,100 @@
-"""ICP pallet tracking (pure core: arrays in, dataclasses out)."""
+"""ICP pallet tracking (pure core: arrays in, dataclasses out).
+
+Two levels:
+
+- :func:`make_tracker` ``(cfg)`` builds a :class:`PalletTracker`: ``start(points_C, state)``
+  at the beginning of the descent, ``update(points_C, state) -> TrackingEstimate`` per frame;
+- the steps it chains, in :mod:`palletrack.tracking.steps`: :func:`crop`, :func:`downsample`
+  (or both at once, :func:`sample_crop`), :func:`predict`, :func:`build_reference`,
+  :func:`register`, :func:`extract`.
+"""
+
+from __future__ import annotations
 
 from .estimate import TrackingEstimate
+from .steps import (
+    DOF_NAMES,
+    DenoiseParams,
+    PalletMotion,
+    Reference,
+    Registration,
+    RegistrationParams,
+    build_reference,
+    crop,
+    downsample,
+    extract,
+    finite_points,
+    predict,
+    register,
+    sample_crop,
+)
+from .tracker import CropSettings, Gates, PalletTracker, TooFewPoints, TrackerNotStarted
 
-__all__ = ["TrackingEstimate"]
+__all__ = [
+    "TrackingEstimate",
+    "PalletTracker",
+    "TrackerNotStarted",
+    "TooFewPoints",
+    "CropSettings",
+    "Gates",
+    "make_tracker",
+    "tracker_kwargs",
+    "DOF_NAMES",
+    "DenoiseParams",
+    "PalletMotion",
+    "Reference",
+    "Registration",
+    "RegistrationParams",
+    "build_reference",
+    "crop",
+    "downsample",
+    "extract",
+    "finite_points",
+    "predict",
+    "register",
+    "sample_crop",
+]
+
+
+def tracker_kwargs(cfg) -> dict:
+    """The explicit arguments :class:`PalletTracker` gets from a config tree (minus the
+    kinematics and camera), e.g. to build a variant with one setting changed."""
+    t = cfg.tracker
+    return dict(
+        num_points=t.num_points,
+        num_measured_points=t.num_measured_points,
+        seed=t.seed,
+        crop_settings=CropSettings(
+            above_top=t.crop_above_top_m,
+            below_top=t.crop_below_top_m,
+            margin=t.crop_margin_m,
+            track_margin=t.track_margin_m,
+            denoise=DenoiseParams(t.denoise_jump_m, t.denoise_min_support) if t.denoise_jump_m > 0 else None,
+        ),
+        registration=RegistrationParams(
+            registration_type=t.registration_type,
+            locked_dofs=tuple(t.locked_dofs),
+            coarse_max_correspondence=t.coarse_max_correspondence_m,
+            fine_max_correspondence=t.fine_max_correspondence_m,
+            robust_scale=t.robust_scale_m,
+            max_iterations=t.max_iterations,
+            rotation_epsilon=t.rotation_epsilon,
+            translation_epsilon=t.translation_epsilon_m,
+            num_neighbors=t.num_neighbors,
+            num_threads=t.num_threads,
+        ),
+        gates=Gates(
+            min_points=t.min_points,
+            min_fitness=t.min_fitness,
+            max_correction_translation=t.max_correction_m,
+            max_correction_rotation=t.max_correction,
+        ),
+        warm_start=t.warm_start,
+    )
+
+
+def make_tracker(cfg) -> PalletTracker:
+    """A :class:`PalletTracker` for the configured truck, camera and tracker settings."""
+    from ..kinematics import make_camera, make_kinematics
+
+    return PalletTracker(make_kinematics(cfg), make_camera(cfg), **tracker_kwargs(cfg))

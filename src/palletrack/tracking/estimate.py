@@ -23,8 +23,16 @@ class TrackingEstimate:
     - ``height_offset``: how far the pallet sits above where the fork would carry it (m);
       about 0 while carried, grows once the pallet rests and the fork keeps going down.
     - ``relative_roll``: pallet roll relative to the fork.
-    - ``T_C_correction``: 4x4 rigid motion in the camera frame that takes the predicted
-      reference onto the measured pallet.
+    - ``T_C_correction``: 4x4 rigid motion in the (current) camera frame that takes the
+      predicted (fork-carried) pallet onto the measured one; identity while carried.
+    - ``fitness``: share of the measured points that lie near the registered reference;
+      ``inlier_rmse``: their RMS point-to-plane distance (m).
+    - ``iterations``/``converged``: of the registration; ``num_reference``/``num_measured``:
+      points registered; ``elapsed_s``: wall time of the ``update`` call.
+    - ``information``: 6x6 Gauss-Newton information of the registration at the solution, for
+      perturbations in the pallet's own frame, twist order (roll, pitch, yaw, x, y, z); its
+      eigenvalues say how well each direction was observed (see the README, "Tracker").
+      NaN when no registration ran.
     """
 
     valid: bool
@@ -41,6 +49,7 @@ class TrackingEstimate:
     num_reference: int = 0
     num_measured: int = 0
     elapsed_s: float = 0.0
+    information: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":
