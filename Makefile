@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test bench bench-deps clean
 
 venv: $(STAMP)
 
@@ -20,6 +20,15 @@ test: venv
 
 bench: venv
 	$(VENV)/bin/python bench/tracker.py
+
+# Optional comparison dependencies for the benchmark: Open3D (pip extra "compare"), which
+# needs Debian's libusb-1.0-0 to import.
+bench-deps: venv
+	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
+		echo "installing libusb-1.0-0 (needed by open3d)"; \
+		apt-get install -y libusb-1.0-0 || { apt-get update && apt-get install -y libusb-1.0-0; }; \
+	fi
+	$(VENV)/bin/python -m pip install -q -e '.[dev,compare]'
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -50,7 +50,7 @@ tracker:
   crop_below_top_m: 0.03        # and its depth below it
   crop_margin_m: 0.05           # horizontal margin around the pallet footprint
   num_threads: 2
-  num_measured_points: 7000     # points of each frame registered onto the reference
+  num_measured_points: 5000     # points of each frame registered onto the reference (README: why fewer)
   track_margin_m: 0.05          # update crop: the reference's bounding box (pallet frame) grown by this
   denoise_jump_m: 0.02          # edge-aware 3x3 depth smoothing of organized clouds (0: off)
   denoise_min_support: 5        # of 9 pixels within the jump, else dropped (flying pixels)

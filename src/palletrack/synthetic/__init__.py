@@ -16,7 +16,7 @@ from .scene import (
     pallet_model,
     support_plane,
 )
-from .sequence import GroundTruth, SyntheticFrame, descent_sequence, ground_truth
+from .sequence import GroundTruth, SyntheticFrame, descent_sequence, displaced_case, ground_truth
 from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
 
 __all__ = [
@@ -35,4 +35,5 @@ __all__ = [
     "ground_truth",
     "SyntheticFrame",
     "descent_sequence",
+    "displaced_case",
 ]

@@ -20,7 +20,7 @@ from ..kinematics import ForkState, TruckKinematics, se3
 from .camera import SyntheticDepthCamera
 from .scene import Plane, SceneModel, displaced_pallet_pose, ground_plane, support_plane
 
-__all__ = ["GroundTruth", "ground_truth", "SyntheticFrame", "descent_sequence"]
+__all__ = ["GroundTruth", "ground_truth", "SyntheticFrame", "descent_sequence", "displaced_case"]
 
 
 @dataclass(frozen=True)
@@ -101,3 +101,38 @@ def descent_sequence(
         T_o_pallet = kin.T_o_pallet(state) if h > h_land else landed(s)
         points_C = camera.render(kin.T_o_rgbd(state), model, T_o_pallet, planes)
         yield SyntheticFrame(points_C, state, T_o_pallet, ground_truth(kin, state, state0, T_o_pallet), planes)
+
+
+def displaced_case(
+    kin: TruckKinematics,
+    camera: SyntheticDepthCamera,
+    model: SceneModel,
+    pallet_height: float,
+    *,
+    start_height: float = 1.2,
+    descent: float = 0.0,
+    tilt_change: float = 0.0,
+    relative_pitch: float = 0.0,
+    height_offset: float = 0.0,
+    pivot_x: float = 0.0,
+    relative_roll: float = 0.0,
+    reach: float = 0.1,
+) -> tuple[SyntheticFrame, SyntheticFrame]:
+    """Two frames: the pallet flat on the fork at ``start_height`` (tilt 0), and after the
+    fork went down by ``descent`` and tilted by ``tilt_change``, with the pallet moved off
+    the fork-carried pose by :func:`~palletrack.synthetic.displaced_pallet_pose`
+    (``relative_pitch``, ``height_offset``, ``pivot_x``, ``relative_roll``). A lifted
+    pallet rests on a surface under its bottom; a carried one has the ground below.
+    """
+    state0 = ForkState(reach=reach, fork_height=start_height, tilt=0.0, limit_switch=True)
+    state = ForkState(reach=reach, fork_height=start_height - descent, tilt=tilt_change, limit_switch=height_offset <= 0.0)
+    T0 = kin.T_o_pallet(state0)
+    planes0 = (ground_plane(),)
+    first = SyntheticFrame(
+        camera.render(kin.T_o_rgbd(state0), model, T0, planes0), state0, T0, ground_truth(kin, state0, state0, T0), planes0
+    )
+    T = displaced_pallet_pose(kin.T_o_pallet(state), relative_pitch, height_offset, pivot_x, relative_roll)
+    lifted = height_offset > 0.0 or relative_pitch != 0.0 or relative_roll != 0.0
+    planes = (support_plane(T, pallet_height),) if lifted else (ground_plane(),)
+    second = SyntheticFrame(camera.render(kin.T_o_rgbd(state), model, T, planes), state, T, ground_truth(kin, state, state0, T), planes)
+    return first, second

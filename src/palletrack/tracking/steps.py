@@ -390,6 +390,24 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta**2) * (K @ K)
 
 
+def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) with ``R = rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)``; for yaw = 0
+    pitch and roll are :func:`se3.pitch` and :func:`se3.roll`."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    return math.atan2(R[1, 0], R[0, 0]), pitch, math.atan2(R[2, 1], R[2, 2])
+
+
+def _project_onto_free(D: np.ndarray, locked: frozenset[str]) -> np.ndarray:
+    """``D = trans(x, y, z) @ rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)`` with the locked
+    components set to zero."""
+    yaw, pitch, roll = _euler_zyx(D[:3, :3])
+    angles = {"yaw": yaw, "pitch": pitch, "roll": roll}
+    for name in locked & angles.keys():
+        angles[name] = 0.0
+    t = [0.0 if name in locked else D[k, 3] for k, name in enumerate(("x", "y", "z"))]
+    return se3.translation(*t) @ se3.rot_z(angles["yaw"]) @ se3.rot_y(angles["pitch"]) @ se3.rot_x(angles["roll"])
+
+
 def _correspondences(reference: Reference, u: np.ndarray, max_corr: float, num_threads: int):
     idx, sq = reference.tree.batch_knn_search(u, 1, num_threads=num_threads)
     idx = idx[:, 0].astype(np.int64)
@@ -400,12 +418,22 @@ def _correspondences(reference: Reference, u: np.ndarray, max_corr: float, num_t
     return ok, n, r
 
 
-def _register_constrained(reference: Reference, points_Ct: np.ndarray, T_P_Ct: np.ndarray, params: RegistrationParams) -> Registration:
-    """Point-to-plane Gauss-Newton on the free DoFs; ``T_P_Ct`` maps measured points into the
-    reference's pallet coordinates, updated by left perturbations in those coordinates (the
-    pallet's own frame)."""
+def _register_constrained(
+    reference: Reference, points_Ct: np.ndarray, T_P_Ct: np.ndarray, T_Pref_Ct: np.ndarray, params: RegistrationParams
+) -> Registration:
+    """Point-to-plane Gauss-Newton on the free DoFs.
+
+    ``T_P_Ct`` maps measured points into the reference's pallet coordinates; each step is a
+    left perturbation in those coordinates (the pallet's own frame) over the free DoFs.
+    After each step the pallet's pose relative to the lock reference (``T_Pref_Ct``, the
+    fork-carried prediction), ``D = T_Pref_P``, is projected back onto
+    ``trans(x, y, z) @ rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)`` with the locked components
+    zero, so that successive rotations about different axes cannot build up a locked
+    component (rotations do not commute)."""
     free = params.free_indices
-    T = np.array(T_P_Ct, dtype=np.float64)
+    locked = frozenset(params.locked_dofs)
+    T_ref = np.array(T_Pref_Ct, dtype=np.float64)
+    T = se3.invert(_project_onto_free(T_ref @ se3.invert(T_P_Ct), locked)) @ T_ref
     iterations = 0
     converged = False
     stages = ((params.coarse_max_correspondence, False), (params.fine_max_correspondence, True))
@@ -435,6 +463,8 @@ def _register_constrained(reference: Reference, points_Ct: np.ndarray, T_P_Ct: n
             step[:3, :3] = _so3_exp(xi[:3])
             step[:3, 3] = xi[3:]
             T = step @ T
+            D = _project_onto_free(T_ref @ se3.invert(T), locked)  # T_Pref_P
+            T = se3.invert(D) @ T_ref
             d_rot = float(np.linalg.norm(xi[:3]))
             d_trans = float(np.linalg.norm(xi[3:]))
             if not np.isfinite(d_rot + d_trans):
@@ -506,15 +536,27 @@ def _register_small_gicp(reference: Reference, points_Ct: np.ndarray, T_P_Ct: np
     )
 
 
-def register(reference: Reference, points_Ct: np.ndarray, T_C_P_guess: np.ndarray, params: RegistrationParams) -> Registration:
-    """Register measured points (current camera frame) onto the fixed reference, starting
-    from a guess of the pallet's pose in the current frame (usually the fork-carried
-    prediction ``T_C_fork @ T_fork_pallet``). Returns the estimated pallet pose ``T_C_P``."""
+def register(
+    reference: Reference,
+    points_Ct: np.ndarray,
+    T_C_P_guess: np.ndarray,
+    params: RegistrationParams,
+    T_C_P_locked: np.ndarray | None = None,
+) -> Registration:
+    """Register measured points (current camera frame) onto the fixed reference.
+
+    Starts from a guess of the pallet's pose in the current frame ``T_C_P_guess`` (the
+    fork-carried prediction ``T_C_fork @ T_fork_pallet``, or the last estimate). With
+    ``params.locked_dofs``, the locked components of the pallet's pose relative to
+    ``T_C_P_locked`` (default: the guess; the tracker passes the fork-carried prediction)
+    stay zero. Returns the estimated pallet pose ``T_C_P`` and quality figures.
+    """
     if points_Ct.ndim != 2 or points_Ct.shape[1] != 3 or points_Ct.shape[0] == 0:
         raise ValueError(f"points_Ct: expected a non-empty (N, 3) array, got {points_Ct.shape}")
     T_P_Ct = se3.invert(T_C_P_guess)
     if params.locked_dofs:
-        return _register_constrained(reference, points_Ct, T_P_Ct, params)
+        T_Pref_Ct = T_P_Ct if T_C_P_locked is None else se3.invert(T_C_P_locked)
+        return _register_constrained(reference, points_Ct, T_P_Ct, T_Pref_Ct, params)
     return _register_small_gicp(reference, points_Ct, T_P_Ct, params)
 
 

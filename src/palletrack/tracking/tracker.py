@@ -249,14 +249,14 @@ class PalletTracker:
                 num_measured=n,
                 num_reference=len(ref),
             )
-        reg = register(ref, measured, T_C_P_guess, self.registration)
+        reg = register(ref, measured, T_C_P_guess, self.registration, T_C_P_pred)
         # The crop was placed at the guess; if the pallet turned out far from it, crop again
         # around the estimate so that the whole reference region takes part.
         if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > 0.5 * self.crop_settings.track_margin:
             measured2 = self._measure(points_C, reg.T_C_P)
             if measured2.shape[0] >= gates.min_points:
                 measured = measured2
-                reg2 = register(ref, measured, reg.T_C_P, self.registration)
+                reg2 = register(ref, measured, reg.T_C_P, self.registration, T_C_P_pred)
                 reg = Registration(
                     reg2.T_C_P, reg2.converged, reg.iterations + reg2.iterations, reg2.fitness,
                     reg2.inlier_rmse, reg2.information, reg2.num_measured, reg2.reason,
