@@ -182,6 +182,7 @@ class TrackerConfig(_Model):
     coarse_max_correspondence_m: float = PosFloat
     fine_max_correspondence_m: float = PosFloat
     robust_scale_m: float = PosFloat
+    coarse_num_points: int = Field(ge=0)
     max_iterations: int = Field(ge=1, le=1000)
     rotation_epsilon_deg: float = PosFloat
     translation_epsilon_m: float = PosFloat

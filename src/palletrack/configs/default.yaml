@@ -59,6 +59,7 @@ tracker:
   coarse_max_correspondence_m: 0.10  # first ICP stage: pulls the reference in from the prediction
   fine_max_correspondence_m: 0.03    # second stage: rejects floor, flying pixels, unseen surfaces
   robust_scale_m: 0.01          # Geman-McClure scale of the second stage (constrained solver)
+  coarse_num_points: 1500       # points the first stage uses (0 = all; constrained solver)
   max_iterations: 50            # per stage
   rotation_epsilon_deg: 0.001   # stop when the last update rotates less than this ...
   translation_epsilon_m: 1.0e-5 # ... and translates less than this (far below the accuracy wanted)

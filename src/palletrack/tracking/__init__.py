@@ -77,6 +77,7 @@ def tracker_kwargs(cfg) -> dict:
             coarse_max_correspondence=t.coarse_max_correspondence_m,
             fine_max_correspondence=t.fine_max_correspondence_m,
             robust_scale=t.robust_scale_m,
+            coarse_num_points=t.coarse_num_points,
             max_iterations=t.max_iterations,
             rotation_epsilon=t.rotation_epsilon,
             translation_epsilon=t.translation_epsilon_m,

@@ -273,8 +273,8 @@ class RegistrationParams:
     ``locked_dofs``: pallet degrees of freedom held at the guess, named from
     :data:`DOF_NAMES` (only with ``PLANE_ICP``; empty = small_gicp's 6-DoF ``align``).
     ``coarse_max_correspondence`` / ``fine_max_correspondence``: correspondence radius of
-    the two stages; ``robust_scale``: Geman-McClure scale of the fine stage (constrained
-    solver). ``rotation_epsilon``/``translation_epsilon``: stop when the last update is
+    the two stages; ``robust_scale``: Geman-McClure scale of the fine stage and
+    ``coarse_num_points``: points used in the coarse stage (0 = all) (constrained solver). ``rotation_epsilon``/``translation_epsilon``: stop when the last update is
     smaller than both; keep them far below the accuracy wanted.
     """
 
@@ -283,6 +283,7 @@ class RegistrationParams:
     coarse_max_correspondence: float = 0.10
     fine_max_correspondence: float = 0.03
     robust_scale: float = 0.01
+    coarse_num_points: int = 1500
     max_iterations: int = 50
     rotation_epsilon: float = math.radians(1e-3)
     translation_epsilon: float = 1e-5
@@ -303,6 +304,8 @@ class RegistrationParams:
             raise ValueError("need 0 < fine_max_correspondence <= coarse_max_correspondence")
         if self.max_iterations < 1 or self.num_neighbors < 5 or self.num_threads < 1 or not self.robust_scale > 0:
             raise ValueError("max_iterations >= 1, num_neighbors >= 5, num_threads >= 1, robust_scale > 0")
+        if self.coarse_num_points < 0:
+            raise ValueError("coarse_num_points >= 0")
         if not (self.rotation_epsilon > 0 and self.translation_epsilon > 0):
             raise ValueError("stop criteria must be > 0")
 
@@ -429,65 +432,67 @@ def _register_constrained(
     fork-carried prediction), ``D = T_Pref_P``, is projected back onto
     ``trans(x, y, z) @ rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)`` with the locked components
     zero, so that successive rotations about different axes cannot build up a locked
-    component (rotations do not commute)."""
+    component (rotations do not commute).
+
+    Coarse stage: plain least squares within ``coarse_max_correspondence`` on the first
+    ``coarse_num_points`` points (they are in random order), until the step is below 1 mm
+    and 0.05 deg. Fine stage: all points within ``fine_max_correspondence``, Geman-McClure
+    weights, until the step is below the stop criteria.
+    """
     free = params.free_indices
     locked = frozenset(params.locked_dofs)
+    num_measured = points_Ct.shape[0]
     T_ref = np.array(T_Pref_Ct, dtype=np.float64)
     T = se3.invert(_project_onto_free(T_ref @ se3.invert(T_P_Ct), locked)) @ T_ref
     iterations = 0
-    converged = False
-    stages = ((params.coarse_max_correspondence, False), (params.fine_max_correspondence, True))
-    ok = n = r = w = u = None
-    for max_corr, fine in stages:
+    coarse_points = points_Ct[: params.coarse_num_points] if params.coarse_num_points else points_Ct
+    stages = (
+        (coarse_points, params.coarse_max_correspondence, False, math.radians(0.05), 1e-3),
+        (points_Ct, params.fine_max_correspondence, True, params.rotation_epsilon, params.translation_epsilon),
+    )
+
+    def failed(reason: str, fitness: float) -> Registration:
+        return Registration(se3.invert(T), False, iterations, fitness, float("nan"), np.zeros((6, 6)), num_measured, reason=reason)
+
+    for pts, max_corr, robust, eps_rot, eps_trans in stages:
         converged = False
         for _ in range(params.max_iterations):
             iterations += 1
-            u = points_Ct @ T[:3, :3].T + T[:3, 3]
+            u = pts @ T[:3, :3].T + T[:3, 3]
             ok, n, r = _correspondences(reference, u, max_corr, params.num_threads)
             if r.size < 3 * len(free):
-                return Registration(se3.invert(T), False, iterations, float(ok.mean()), float("nan"), np.zeros((6, 6)), points_Ct.shape[0],
-                                    reason=f"only {r.size} correspondences within {1000 * max_corr:.0f} mm")
-            w = 1.0 / (1.0 + (r / params.robust_scale) ** 2) ** 2 if fine else np.ones_like(r)
-            J = np.hstack([np.cross(u[ok], n), n])[:, free]
+                return failed(f"only {r.size} correspondences within {1000 * max_corr:.0f} mm", float(ok.mean()))
+            w = 1.0 / (1.0 + (r / params.robust_scale) ** 2) ** 2 if robust else np.ones_like(r)
+            J6 = np.hstack([np.cross(u[ok], n), n])
+            J = J6[:, free]
             Jw = J * w[:, None]
-            A = Jw.T @ J
-            g = Jw.T @ r
             try:
-                x = -np.linalg.solve(A, g)
+                x = -np.linalg.solve(Jw.T @ J, Jw.T @ r)
             except np.linalg.LinAlgError:
-                return Registration(se3.invert(T), False, iterations, float(ok.mean()), float("nan"), np.zeros((6, 6)), points_Ct.shape[0],
-                                    reason="singular normal equations")
+                return failed("singular normal equations", float(ok.mean()))
             xi = np.zeros(6)
             xi[free] = x
-            step = np.eye(4)
-            step[:3, :3] = _so3_exp(xi[:3])
-            step[:3, 3] = xi[3:]
-            T = step @ T
-            D = _project_onto_free(T_ref @ se3.invert(T), locked)  # T_Pref_P
-            T = se3.invert(D) @ T_ref
             d_rot = float(np.linalg.norm(xi[:3]))
             d_trans = float(np.linalg.norm(xi[3:]))
             if not np.isfinite(d_rot + d_trans):
-                return Registration(se3.invert(T), False, iterations, float(ok.mean()), float("nan"), np.zeros((6, 6)), points_Ct.shape[0],
-                                    reason="non-finite update")
-            if fine:
-                if d_rot < params.rotation_epsilon and d_trans < params.translation_epsilon:
-                    converged = True
-                    break
-            elif d_rot < math.radians(0.05) and d_trans < 1e-3:
+                return failed("non-finite update", float(ok.mean()))
+            step = np.eye(4)
+            step[:3, :3] = _so3_exp(xi[:3])
+            step[:3, 3] = xi[3:]
+            D = _project_onto_free(T_ref @ se3.invert(step @ T), locked)  # T_Pref_P
+            T = se3.invert(D) @ T_ref
+            if d_rot < eps_rot and d_trans < eps_trans:
                 converged = True
                 break
-    # information for all six DoFs at the (last linearization of the) solution
-    J6 = np.hstack([np.cross(u[ok], n), n])
-    info = (J6 * w[:, None]).T @ J6
+    # the fine stage's last linearization: information for all six DoFs, fit quality
     return Registration(
         T_C_P=se3.invert(T),
         converged=converged,
         iterations=iterations,
         fitness=float(ok.mean()),
         inlier_rmse=float(np.sqrt(np.mean(r * r))),
-        information=info,
-        num_measured=points_Ct.shape[0],
+        information=(J6 * w[:, None]).T @ J6,
+        num_measured=num_measured,
     )
 
 
