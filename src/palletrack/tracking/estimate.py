@@ -14,7 +14,9 @@ class TrackingEstimate:
     """One frame's pallet estimate (SI units, radians).
 
     ``valid`` is False when the frame cannot give a trustworthy estimate; ``reason`` then
-    says why and the numeric fields must not be used (they are NaN where unknown).
+    says why and the four estimates below are NaN. The registration figures
+    (``T_C_correction``, ``fitness``, ...) are then diagnostics of the rejected fit (NaN or
+    zero where no registration ran), never a result.
 
     - ``relative_tilt``: pallet pitch relative to the fork (what the controller drives to 0),
       with the tilt sign convention (positive: the pallet's far end is lower than the fork's
@@ -24,7 +26,7 @@ class TrackingEstimate:
       about 0 while carried, grows once the pallet rests and the fork keeps going down.
     - ``relative_roll``: pallet roll relative to the fork.
     - ``T_C_correction``: 4x4 rigid motion in the (current) camera frame that takes the
-      predicted (fork-carried) pallet onto the measured one; identity while carried.
+      predicted (fork-carried) pallet onto the measured one; close to identity while carried.
     - ``fitness``: share of the measured points that lie near the registered reference;
       ``inlier_rmse``: their RMS point-to-plane distance (m).
     - ``iterations``/``converged``: of the registration; ``num_reference``/``num_measured``:

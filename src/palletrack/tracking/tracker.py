@@ -49,9 +49,10 @@ class CropSettings:
     """Where to look for the pallet (m).
 
     At ``start``: the box from ``below_top`` under the carried pallet's top surface to
-    ``above_top`` over it, its footprint grown by ``margin``. At ``update``: the bounding
-    box of the reference (in the pallet frame) grown by ``track_margin``, placed at the
-    guessed pallet pose. ``denoise``: edge-aware smoothing of organized clouds (or None).
+    ``above_top`` over it, its footprint grown by ``margin``. At ``update``: the reference's
+    footprint (in the pallet frame) grown by ``track_margin``, from the reference's lowest
+    point to ``above_top + track_margin``, placed at the guessed pallet pose.
+    ``denoise``: edge-aware smoothing of organized clouds (None: off).
     """
 
     above_top: float
@@ -257,10 +258,7 @@ class PalletTracker:
             if measured2.shape[0] >= gates.min_points:
                 measured = measured2
                 reg2 = register(ref, measured, reg.T_C_P, self.registration, T_C_P_pred)
-                reg = Registration(
-                    reg2.T_C_P, reg2.converged, reg.iterations + reg2.iterations, reg2.fitness,
-                    reg2.inlier_rmse, reg2.information, reg2.num_measured, reg2.reason,
-                )
+                reg = replace(reg2, iterations=reg.iterations + reg2.iterations)
         return self._judge(reg, state, T_C_fork, T_C_P_pred)
 
     def _box_moved(self, T_C_P_a: np.ndarray, T_C_P_b: np.ndarray) -> float:

@@ -1,0 +1,249 @@
+"""Benchmark: PalletTracker.update() on full 640x576 synthetic frames, against two variants.
+
+Frames: a scripted descent (``palletrack.synthetic.descent_sequence``) of the carton-loaded
+pallet seen by the synthetic Azure Kinect (NFOV unbinned, 368,640 pixels, sigma 2 mm,
+1% invalid pixels, mixed pixels at edges), at camera rate (30 Hz, 50 mm/s): carried,
+landing on a -3 deg surface, tipping onto it, resting while the fork goes on down.
+
+Per thread count (1 and 2), interleaved frame by frame so that load from other processes
+hits all of them alike:
+
+- ``tracker``: ``PalletTracker.update`` as configured (the reference's KD-tree and normals
+  built once at ``start``; constrained point-to-plane on small_gicp's KD-tree);
+- ``open3d``: the same pipeline (same crop, sampling, prediction, extraction) with Open3D's
+  point-to-plane ICP (6-DoF, two stages, tight criteria) onto the same fixed reference;
+  Open3D builds its KD-tree of the target inside every ``registration_icp`` call;
+- ``naive``: the same pipeline, but every frame's 40k-point crop is the ICP target: its
+  KD-tree and normals are rebuilt every frame and the 7000-point reference is registered
+  onto it (small_gicp PLANE_ICP 6-DoF, two stages, tight criteria).
+
+Prints latency (median, p95, Hz) and accuracy (worst relative-tilt and height-offset error
+over the sequence) per variant and thread count, and the ratios; the last line is JSON.
+Open3D is optional (``make bench-deps``); without it the ``open3d`` figures are null.
+
+OpenMP threads wait passively here (``OMP_WAIT_POLICY=PASSIVE`` unless set otherwise): on a
+2-core machine shared with a simulator, spinning workers steal the core the other work
+needs (README, "Tracker"). Set ``OMP_WAIT_POLICY=ACTIVE`` to measure the other way.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before the OpenMP runtime loads
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+
+import numpy as np
+import small_gicp
+
+from palletrack.config import load_config
+from palletrack.kinematics import make_camera, make_kinematics, se3
+from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, pallet_model
+from palletrack.tracking import PalletTracker, tracker_kwargs
+from palletrack.tracking.steps import extract, sample_crop
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def load_average() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def import_open3d():
+    try:
+        import open3d as o3d  # noqa: F401
+    except Exception as exc:  # ImportError, or OSError when libusb-1.0-0 is missing
+        return None, f"{type(exc).__name__}: {exc}"
+    return o3d, None
+
+
+class Variant:
+    """The tracker's pipeline with the registration swapped (for the comparisons)."""
+
+    def __init__(self, tracker: PalletTracker):
+        self.t = tracker  # borrowed for its settings, crop box and kinematics
+
+    def start(self, points_C, state):
+        self.t.start(points_C, state)  # the same reference (crop, sampling, KD-tree, normals)
+        self.last = None
+        self.rng = np.random.default_rng(self.t.seed + 1)
+        self.pitch0 = se3.pitch(self.t.kinematics.T_o_pallet(state))
+
+    def crop(self, points_C, T_C_P_guess, num_points):
+        box = self.t.track_box_C(T_C_P_guess)
+        return sample_crop(points_C, box, self.t.camera, num_points, self.rng, self.t.crop_settings.denoise, 4.0)
+
+    def update(self, points_C, state):
+        kin = self.t.kinematics
+        T_C_fork = kin.T_C_fork(state)
+        T_C_P_pred = T_C_fork @ kin.T_fork_pallet
+        guess = T_C_fork @ self.last if self.last is not None else T_C_P_pred
+        T_C_P = self.register(points_C, guess)
+        self.last = se3.invert(T_C_fork) @ T_C_P
+        return extract(T_C_P @ se3.invert(T_C_P_pred), kin.T_o_rgbd(state), T_C_fork, kin.T_fork_pallet, self.pitch0)
+
+
+class Open3DVariant(Variant):
+    def __init__(self, tracker, o3d):
+        super().__init__(tracker)
+        self.o3d = o3d
+        reg = o3d.pipelines.registration
+        self.estimation = reg.TransformationEstimationPointToPlane()
+        p = tracker.registration
+        self.criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=p.max_iterations)
+
+    def start(self, points_C, state):
+        super().start(points_C, state)
+        ref = self.t.reference
+        self.target = self.o3d.geometry.PointCloud(self.o3d.utility.Vector3dVector(np.array(ref.points_P)))
+        self.target.normals = self.o3d.utility.Vector3dVector(np.array(ref.normals_P))  # built once, as ours
+
+    def register(self, points_C, guess):
+        o3d = self.o3d
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.crop(points_C, guess, self.t.num_measured_points)))
+        T = se3.invert(guess)  # T_target_source = T_P_C
+        p = self.t.registration
+        for max_corr in (p.coarse_max_correspondence, p.fine_max_correspondence):
+            T = o3d.pipelines.registration.registration_icp(src, self.target, max_corr, T, self.estimation, self.criteria).transformation
+        return se3.invert(np.asarray(T))
+
+
+class NaiveVariant(Variant):
+    """Register the fixed reference onto each frame's 40k-point crop, rebuilding that
+    target's KD-tree and normals every frame."""
+
+    def register(self, points_C, guess):
+        p = self.t.registration
+        target = small_gicp.PointCloud(self.crop(points_C, guess, 40000))
+        tree = small_gicp.KdTree(target, num_threads=p.num_threads)
+        small_gicp.estimate_normals(target, tree, num_neighbors=p.num_neighbors, num_threads=p.num_threads)
+        source = small_gicp.PointCloud(np.ascontiguousarray(self.t.reference.points_P))
+        T = guess  # T_target_source = T_C_P
+        for max_corr in (p.coarse_max_correspondence, p.fine_max_correspondence):
+            T = small_gicp.align(
+                target, source, tree, init_T_target_source=T, registration_type="PLANE_ICP",
+                max_correspondence_distance=max_corr, num_threads=p.num_threads, max_iterations=p.max_iterations,
+                rotation_epsilon=p.rotation_epsilon, translation_epsilon=p.translation_epsilon,
+            ).T_target_source
+        return np.asarray(T)
+
+
+def stats(ms: list[float]) -> dict:
+    a = np.asarray(ms)
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "hz": float(1000.0 / np.median(a))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=61, help="frames in the descent (30 Hz)")
+    ap.add_argument("--passes", type=int, default=2, help="passes over the frames per thread count")
+    ap.add_argument("--no-open3d", action="store_true", help="skip the Open3D comparison even if it is installed")
+    args = ap.parse_args(argv)
+
+    cfg = load_config()
+    kin = make_kinematics(cfg)
+    p = cfg.pallet
+    model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton")
+    cam = make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=1)
+    speed, rate = 0.05, 30.0
+    descent = (args.frames - 1) * speed / rate
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load average {load_average()}")
+    print(f"rendering {args.frames} frames of 640x576 ({640 * 576:,} pixels) ...", flush=True)
+    t = time.perf_counter()
+    frames = list(descent_sequence(kin, cam, model, p.height_m, start_height=1.2, descent=descent, speed=speed, rate_hz=rate,
+                                   landing_fraction=0.2, settle_descent=0.06, surface_pitch=math.radians(-3.0)))
+    print(f"  {time.perf_counter() - t:.1f} s; final height offset {1000 * frames[-1].truth.height_offset:.0f} mm, "
+          f"relative tilt {math.degrees(frames[-1].truth.relative_tilt):+.2f} deg")
+    assert frames[0].points_C.shape == (576, 640, 3)
+
+    o3d, o3d_error = (None, "skipped with --no-open3d") if args.no_open3d else import_open3d()
+    if o3d is None:
+        print(f"open3d not available ({o3d_error}); run `make bench-deps` for the Open3D comparison")
+
+    results: dict[str, dict] = {}
+    for threads in (1, 2):
+        c = load_config(overrides=[f"tracker.num_threads={threads}"])
+        kwargs = tracker_kwargs(c)
+        make = lambda: PalletTracker(kin, make_camera(c), **kwargs)
+        variants = {"tracker": make(), "naive": NaiveVariant(make())}
+        if o3d is not None:
+            o3d.utility.set_max_threads(threads)
+            variants["open3d"] = Open3DVariant(make(), o3d)
+        times = {k: [] for k in variants}
+        errs = {k: [] for k in variants}
+        invalid = {k: 0 for k in variants}
+        for _ in range(args.passes):
+            for v in variants.values():
+                v.start(frames[0].points_C, frames[0].state)
+            for f in frames[1:]:
+                for name, v in variants.items():
+                    t0 = time.perf_counter()
+                    est = v.update(f.points_C, f.state)
+                    times[name].append(1000.0 * (time.perf_counter() - t0))
+                    if name == "tracker" and not est.valid:
+                        invalid[name] += 1
+                        continue
+                    errs[name].append((abs(math.degrees(est.relative_tilt - f.truth.relative_tilt)),
+                                       abs(1000.0 * (est.height_offset - f.truth.height_offset))))
+        for name in variants:
+            e = np.array(errs[name]) if errs[name] else np.full((1, 2), np.nan)
+            results[f"{name}/{threads}"] = {**stats(times[name]), "max_tilt_err_deg": float(e[:, 0].max()),
+                                            "max_height_err_mm": float(e[:, 1].max()), "invalid": invalid[name]}
+
+    print(f"\n{'variant':>8} {'threads':>7} {'median ms':>9} {'p95 ms':>7} {'Hz':>6} {'max |tilt err|':>14} {'max |height err|':>16}")
+    for key, r in results.items():
+        name, threads = key.split("/")
+        print(f"{name:>8} {threads:>7} {r['median_ms']:9.2f} {r['p95_ms']:7.2f} {r['hz']:6.0f} {r['max_tilt_err_deg']:13.4f}° {r['max_height_err_mm']:14.3f}mm")
+    ours = results["tracker/2"]
+    ratio = lambda name, th=2: (results[f"{name}/{th}"]["median_ms"] / results[f"tracker/{th}"]["median_ms"]) if f"{name}/{th}" in results else None
+    print(f"\nratios of medians (variant / tracker): naive {ratio('naive', 1):.2f} (1 thread), {ratio('naive'):.2f} (2 threads)"
+          + (f"; open3d {ratio('open3d', 1):.2f} (1 thread), {ratio('open3d'):.2f} (2 threads)" if o3d is not None else "; open3d n/a"))
+    print(f"goal: update() median <= 10 ms with 2 threads: {'met' if ours['median_ms'] <= 10.0 else 'NOT met'} ({ours['median_ms']:.2f} ms)")
+    summary = {
+        "update_median_ms": round(ours["median_ms"], 3),
+        "update_p95_ms": round(ours["p95_ms"], 3),
+        "update_hz": round(ours["hz"], 1),
+        "threads": 2,
+        "update_median_ms_1thread": round(results["tracker/1"]["median_ms"], 3),
+        "update_p95_ms_1thread": round(results["tracker/1"]["p95_ms"], 3),
+        "update_hz_1thread": round(results["tracker/1"]["hz"], 1),
+        "open3d_median_ms": round(results["open3d/2"]["median_ms"], 3) if o3d is not None else None,
+        "open3d_ratio": round(ratio("open3d"), 2) if o3d is not None else None,
+        "open3d_ratio_1thread": round(ratio("open3d", 1), 2) if o3d is not None else None,
+        "naive_median_ms": round(results["naive/2"]["median_ms"], 3),
+        "naive_ratio": round(ratio("naive"), 2),
+        "naive_ratio_1thread": round(ratio("naive", 1), 2),
+        "max_tilt_err_deg": round(ours["max_tilt_err_deg"], 4),
+        "max_height_err_mm": round(ours["max_height_err_mm"], 3),
+        "invalid_frames": ours["invalid"],
+        "frames": len(frames) - 1,
+        "passes": args.passes,
+        "pixels": 640 * 576,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "load_average_after": load_average(),
+    }
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
