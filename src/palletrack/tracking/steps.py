@@ -520,7 +520,11 @@ def _register_small_gicp(reference: Reference, points_Ct: np.ndarray, T_P_Ct: np
         )
         T = np.array(result.T_target_source)
         iterations += int(result.iterations)
-        converged = bool(result.converged)  # of the fine stage
+        # Of the fine stage. small_gicp's Levenberg-Marquardt also stops, with converged
+        # False, when no step lowers the error any more: at the optimum, to rounding (its
+        # threaded sums make that vary from run to run). Stopping before the iteration cap
+        # counts as converged; running into the cap does not.
+        converged = bool(result.converged) or int(result.iterations) < params.max_iterations
     if not np.all(np.isfinite(T)):
         return Registration(T, False, iterations, 0.0, float("nan"), np.zeros((6, 6)), points_Ct.shape[0], reason="non-finite transform")
     u = points_Ct @ T[:3, :3].T + T[:3, 3]
