@@ -61,8 +61,8 @@ tracker:
   robust_scale_m: 0.01          # Geman-McClure scale of the second stage (constrained solver)
   coarse_num_points: 1500       # points the first stage uses (0 = all; constrained solver)
   max_iterations: 50            # per stage
-  rotation_epsilon_deg: 0.001   # stop when the last update rotates less than this ...
-  translation_epsilon_m: 1.0e-5 # ... and translates less than this (far below the accuracy wanted)
+  rotation_epsilon_deg: 0.002   # stop when the last update rotates less than this ...
+  translation_epsilon_m: 2.0e-5 # ... and translates less than this: 50x tighter than small_gicp's defaults
   num_neighbors: 20             # for normals/covariances
   min_fitness: 0.5              # share of measured points near the registered reference
   max_correction_m: 0.30        # a larger correction than this is a divergence

@@ -158,27 +158,26 @@ class DenoiseParams:
             raise ValueError("DenoiseParams: jump > 0 and 1 <= min_support <= 9")
 
 
+_OFFSETS_3X3 = np.array([(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1)])
+
+
 def _denoise_pixels(points_C: np.ndarray, ids: np.ndarray, params: DenoiseParams) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed (n, 3) float64 points at flat pixel ids of an organized cloud and the mask
     of those kept."""
     H, W = points_C.shape[:2]
-    flat = points_C.reshape(-1)
     v = ids // W
     u = ids % W
-    z0 = flat[3 * ids + 2].astype(np.float64)
-    total = np.zeros_like(z0)
-    support = np.zeros(z0.shape, dtype=np.int32)
-    for dv in (-1, 0, 1):
-        row = np.clip(v + dv, 0, H - 1) * W
-        for du in (-1, 0, 1):
-            zn = flat[3 * (row + np.clip(u + du, 0, W - 1)) + 2].astype(np.float64)
-            with np.errstate(invalid="ignore"):
-                ok = np.abs(zn - z0) < params.jump  # False for NaN neighbours
-            total += np.where(ok, zn, 0.0)
-            support += ok
+    neighbours = (
+        np.clip(v[None, :] + _OFFSETS_3X3[:, :1], 0, H - 1) * W + np.clip(u[None, :] + _OFFSETS_3X3[:, 1:], 0, W - 1)
+    )  # (9, n), the centre in row 4
+    z = np.take(points_C.reshape(-1), 3 * neighbours + 2).astype(np.float64)
+    z0 = z[4]
+    with np.errstate(invalid="ignore"):
+        ok = np.abs(z - z0) < params.jump  # False for NaN neighbours (and a NaN centre)
+    support = ok.sum(axis=0)
     keep = support >= params.min_support
     with np.errstate(invalid="ignore", divide="ignore"):
-        scale = total / (support * z0)
+        scale = np.where(ok, z, 0.0).sum(axis=0) / (support * z0)
     pts = np.take(points_C.reshape(-1, 3), ids, axis=0).astype(np.float64) * scale[:, None]
     return pts, keep
 
@@ -393,6 +392,16 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta**2) * (K @ K)
 
 
+def _point_to_plane_jacobian(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(m, 6) rows ``[(p x n)^T, n^T]``: derivative of ``n . (exp(xi) p - q)`` at xi = 0."""
+    J = np.empty((p.shape[0], 6))
+    J[:, 0] = p[:, 1] * n[:, 2] - p[:, 2] * n[:, 1]
+    J[:, 1] = p[:, 2] * n[:, 0] - p[:, 0] * n[:, 2]
+    J[:, 2] = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+    J[:, 3:] = n
+    return J
+
+
 def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
     """(yaw, pitch, roll) with ``R = rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)``; for yaw = 0
     pitch and roll are :func:`se3.pitch` and :func:`se3.roll`."""
@@ -463,7 +472,7 @@ def _register_constrained(
             if r.size < 3 * len(free):
                 return failed(f"only {r.size} correspondences within {1000 * max_corr:.0f} mm", float(ok.mean()))
             w = 1.0 / (1.0 + (r / params.robust_scale) ** 2) ** 2 if robust else np.ones_like(r)
-            J6 = np.hstack([np.cross(u[ok], n), n])
+            J6 = _point_to_plane_jacobian(u[ok], n)
             J = J6[:, free]
             Jw = J * w[:, None]
             try:
@@ -642,5 +651,5 @@ def geometric_information(points_b: np.ndarray, normals_b: np.ndarray) -> np.nda
     along the normals, a degree of freedom's standard deviation is about
     ``sigma * sqrt((info^-1)_ii)`` (rad or m).
     """
-    J = np.hstack([np.cross(points_b, normals_b), normals_b])
+    J = _point_to_plane_jacobian(points_b, normals_b)
     return J.T @ J
