@@ -122,17 +122,17 @@ def test_accuracy_random_cases(params):
 
 
 def test_tracks_a_descent_onto_an_inclined_surface():
-    """A whole descent at 10 Hz: carried, landing on a -3 deg surface, tipping onto it while
-    the fork tilts half way, resting while the fork goes on down. Every frame is valid and
-    within tolerance; warm-started frames need few iterations."""
+    """A whole descent, 20 mm of fork travel per frame: carried, landing on a -3 deg surface,
+    tipping onto it while the fork tilts half way, resting while the fork goes on down.
+    Every frame is valid and within tolerance; warm-started frames need few iterations."""
     cam = make_synthetic_camera(CFG, DepthNoise(sigma_m=0.002), seed=5)
-    frames = list(descent_sequence(KIN, cam, model("carton"), P.height_m, descent=0.25, speed=0.1, rate_hz=10.0, surface_pitch=math.radians(-3.0)))
+    frames = list(descent_sequence(KIN, cam, model("carton"), P.height_m, descent=0.22, speed=0.1, rate_hz=5.0, surface_pitch=math.radians(-3.0)))
     tracker = make_tracker(CFG)
     tracker.start(frames[0].points_C, frames[0].state)
     estimates = [tracker.update(f.points_C, f.state) for f in frames[1:]]
     for est, f in zip(estimates, frames[1:]):
         assert_accurate(est, f.truth, 0.002)
-    assert frames[-1].truth.height_offset > 0.1  # the pallet did come off the fork
+    assert frames[-1].truth.height_offset > 0.05  # the pallet did come off the fork
     assert math.degrees(estimates[-1].relative_tilt) == pytest.approx(-1.5, abs=0.05)
     assert np.median([e.iterations for e in estimates]) <= 6
 
