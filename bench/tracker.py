@@ -5,17 +5,17 @@ pallet seen by the synthetic Azure Kinect (NFOV unbinned, 368,640 pixels, sigma 
 1% invalid pixels, mixed pixels at edges), at camera rate (30 Hz, 50 mm/s): carried,
 landing on a -3 deg surface, tipping onto it, resting while the fork goes on down.
 
-Per thread count (1 and 2), interleaved frame by frame so that load from other processes
-hits all of them alike:
+Per thread count (1 and 2), each variant runs the whole descent in turn, the order flipped
+every pass (``--passes``, default 4) so that load from other processes is shared:
 
 - ``tracker``: ``PalletTracker.update`` as configured (the reference's KD-tree and normals
   built once at ``start``; constrained point-to-plane on small_gicp's KD-tree);
 - ``open3d``: the same pipeline (same crop, sampling, prediction, extraction) with Open3D's
-  point-to-plane ICP (6-DoF, two stages, tight criteria) onto the same fixed reference;
-  Open3D builds its KD-tree of the target inside every ``registration_icp`` call;
-- ``naive``: the same pipeline, but every frame's 40k-point crop is the ICP target: its
-  KD-tree and normals are rebuilt every frame and the 7000-point reference is registered
-  onto it (small_gicp PLANE_ICP 6-DoF, two stages, tight criteria).
+  point-to-plane ICP (6-DoF, two stages, run to convergence) onto the same fixed reference
+  and its normals; Open3D builds the target's KD-tree inside every ``registration_icp``;
+- ``naive``: the same pipeline and solver, but every frame's 40k-point crop is the ICP
+  target: its KD-tree and normals are rebuilt every frame and the 7000-point reference is
+  registered onto it.
 
 Prints latency (median, p95, Hz) and accuracy (worst relative-tilt and height-offset error
 over the sequence) per variant and thread count, and the ratios; the last line is JSON.
@@ -46,7 +46,7 @@ from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, se3
 from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, pallet_model
 from palletrack.tracking import PalletTracker, tracker_kwargs
-from palletrack.tracking.steps import extract, sample_crop
+from palletrack.tracking.steps import build_reference, extract, register, sample_crop
 
 
 def cpu_name() -> str:
@@ -108,7 +108,10 @@ class Open3DVariant(Variant):
         reg = o3d.pipelines.registration
         self.estimation = reg.TransformationEstimationPointToPlane()
         p = tracker.registration
-        self.criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=p.max_iterations)
+        # Open3D stops on relative changes of fitness and RMSE, not on the step: 1e-6 stops
+        # within about 2e-4 deg of where 50 iterations end up (1e-9 never triggers: it
+        # would always run max_iteration).
+        self.criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=p.max_iterations)
 
     def start(self, points_C, state):
         super().start(points_C, state)
@@ -127,23 +130,25 @@ class Open3DVariant(Variant):
 
 
 class NaiveVariant(Variant):
-    """Register the fixed reference onto each frame's 40k-point crop, rebuilding that
-    target's KD-tree and normals every frame."""
+    """Register the fixed reference onto each frame's 40k-point crop, whose KD-tree and
+    normals are rebuilt every frame; same constrained solver (y and yaw locked to the
+    fork-carried prediction), same stages and stop criteria.
+
+    The frame's crop is expressed in the predicted pallet frame Pp and the reference in its
+    material frame P0, so the solver estimates D = T_Pp_P0, the pallet's pose relative to
+    the prediction (its locks then act on the inverse, to second order the same)."""
 
     def register(self, points_C, guess):
-        p = self.t.registration
-        target = small_gicp.PointCloud(self.crop(points_C, guess, 40000))
-        tree = small_gicp.KdTree(target, num_threads=p.num_threads)
-        small_gicp.estimate_normals(target, tree, num_neighbors=p.num_neighbors, num_threads=p.num_threads)
-        source = small_gicp.PointCloud(np.ascontiguousarray(self.t.reference.points_P))
-        T = guess  # T_target_source = T_C_P
-        for max_corr in (p.coarse_max_correspondence, p.fine_max_correspondence):
-            T = small_gicp.align(
-                target, source, tree, init_T_target_source=T, registration_type="PLANE_ICP",
-                max_correspondence_distance=max_corr, num_threads=p.num_threads, max_iterations=p.max_iterations,
-                rotation_epsilon=p.rotation_epsilon, translation_epsilon=p.translation_epsilon,
-            ).T_target_source
-        return np.asarray(T)
+        kin, p = self.t.kinematics, self.t.registration
+        T_C_Pp = kin.T_C_fork(self._state) @ kin.T_fork_pallet
+        target = build_reference(self.crop(points_C, guess, 40000), T_C_Pp, T_C_Pp, p)  # tree + normals, every frame
+        D_guess = se3.invert(T_C_Pp) @ guess
+        reg = register(target, np.asarray(self.t.reference.points_P), se3.invert(D_guess), p, T_C_P_locked=np.eye(4))
+        return T_C_Pp @ se3.invert(reg.T_C_P)
+
+    def update(self, points_C, state):
+        self._state = state
+        return super().update(points_C, state)
 
 
 def stats(ms: list[float]) -> dict:
@@ -154,7 +159,7 @@ def stats(ms: list[float]) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=61, help="frames in the descent (30 Hz)")
-    ap.add_argument("--passes", type=int, default=2, help="passes over the frames per thread count")
+    ap.add_argument("--passes", type=int, default=4, help="passes over the frames per thread count")
     ap.add_argument("--no-open3d", action="store_true", help="skip the Open3D comparison even if it is installed")
     args = ap.parse_args(argv)
 
@@ -191,11 +196,14 @@ def main(argv=None) -> int:
         times = {k: [] for k in variants}
         errs = {k: [] for k in variants}
         invalid = {k: 0 for k in variants}
-        for _ in range(args.passes):
-            for v in variants.values():
+        order = list(variants)
+        for k in range(args.passes):
+            # each variant runs the whole descent in turn (its caches warm, as in service);
+            # the order flips every pass so that drifting load from other processes is shared
+            for name in order if k % 2 == 0 else order[::-1]:
+                v = variants[name]
                 v.start(frames[0].points_C, frames[0].state)
-            for f in frames[1:]:
-                for name, v in variants.items():
+                for f in frames[1:]:
                     t0 = time.perf_counter()
                     est = v.update(f.points_C, f.state)
                     times[name].append(1000.0 * (time.perf_counter() - t0))
