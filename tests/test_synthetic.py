@@ -160,6 +160,18 @@ def test_loads_stay_inside_the_crop_box_and_rest_on_the_deck(cfg, kin, load):
         assert np.min(load_lo[:, 2]) == pytest.approx(0.0)  # cartons stand on the top deck
 
 
+def test_block_pallet_has_nine_blocks_where_stringers_were(cfg):
+    p = cfg.pallet
+    blocks = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none", supports="blocks")
+    stringers = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
+    assert sum(n.startswith("block_") for n in blocks.names) == 9
+    assert sum(n.startswith("stringer_") for n in stringers.names) == 3
+    np.testing.assert_allclose(blocks.bounds()[0], stringers.bounds()[0])
+    np.testing.assert_allclose(blocks.bounds()[1], stringers.bounds()[1])
+    with pytest.raises(ValueError):
+        pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, supports="legs")
+
+
 def test_displaced_pose_and_ground_truth(kin, state):
     T = displaced_pallet_pose(kin.T_o_pallet(state), math.radians(3.0), 0.04, relative_roll=math.radians(-1.0))
     truth = ground_truth(kin, state, state, T)

@@ -147,6 +147,31 @@ def test_unorganized_input_works_too(offset_pitch):
     assert_accurate(track(f0, f1, state), truth, 0.002)
 
 
+def test_block_pallet_with_an_irregular_load():
+    """A four-way block pallet (nine blocks instead of three stringers)."""
+    m = pallet_model(P.length_m, P.width_m, P.height_m, P.deck_thickness_m, load="irregular", supports="blocks")
+    cam0 = make_synthetic_camera(CFG, DepthNoise(sigma_m=0.002), seed=100)
+    f0 = cam0.render(KIN.T_o_rgbd(STATE0), m, KIN.T_o_pallet(STATE0), [ground_plane()])
+    state = ForkState(reach=0.1, fork_height=0.95, tilt=math.radians(3.0), limit_switch=True)
+    T = displaced_pallet_pose(KIN.T_o_pallet(state), math.radians(-4.0), 0.06)
+    frame = make_synthetic_camera(CFG, DepthNoise(sigma_m=0.002), seed=3).render(KIN.T_o_rgbd(state), m, T, [support_plane(T, P.height_m)])
+    assert_accurate(track(f0, frame, state), ground_truth(KIN, state, STATE0, T), 0.002)
+
+
+def test_organized_float64_and_non_contiguous_input():
+    """The fast path takes float64 and strided organized clouds alike."""
+    frame, state, truth, _ = case("carton", 0.002, 0.1, -2.0, 3.0, 0.02)
+    f0 = start_frame("carton", 0.002)
+    as64 = track(f0.astype(np.float64), frame.astype(np.float64), state)
+    strided = np.full((576, 640, 6), np.nan, dtype=np.float32)
+    strided[..., :3] = frame
+    view = strided[..., :3]  # same pixels, not C-contiguous
+    assert not view.flags.c_contiguous
+    est = track(f0, view, state)
+    assert_accurate(as64, truth, 0.002)
+    assert_accurate(est, truth, 0.002)
+
+
 def test_small_gicp_gicp_back_end_meets_the_tolerance_too():
     cfg = load_config(overrides=["tracker.registration_type=GICP", "tracker.locked_dofs=[]"])
     for descent, tilt, pitch, offset in [(0.3, 5.0, 6.0, 0.08), (0.15, 0.0, 0.0, 0.04)]:

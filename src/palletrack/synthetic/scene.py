@@ -102,8 +102,9 @@ def pallet_model(
     height: float,
     deck_thickness: float,
     load: str = "carton",
+    supports: str = "stringers",
 ) -> SceneModel:
-    """A two-way double-faced pallet (three stringers along x, deck boards along y) and a load.
+    """A double-faced pallet (deck boards across the tines, along y) and a load.
 
     Parameters
     ----------
@@ -112,9 +113,14 @@ def pallet_model(
     load : {"none", "carton", "irregular"}
         ``"carton"``: a two-carton stack; ``"irregular"``: cartons of several sizes and
         spheres (sacks, drums), so the load has curved and oblique surfaces.
+    supports : {"stringers", "blocks"}
+        Between the decks: three stringers along x (two-way, like JIS T11), or nine blocks
+        in a 3x3 grid (four-way, like EPAL).
     """
     if load not in LOADS:
         raise ValueError(f"load must be one of {LOADS}, got {load!r}")
+    if supports not in ("stringers", "blocks"):
+        raise ValueError(f"supports must be 'stringers' or 'blocks', got {supports!r}")
     t = deck_thickness
     lo: list[list[float]] = []
     hi: list[list[float]] = []
@@ -130,10 +136,17 @@ def pallet_model(
     scale = length / 1.10
     for i, (x0, x1) in enumerate(_board_layout(length, [w * scale for w in top_widths])):
         add(f"top_board_{i}", x0, x1, -width / 2, width / 2, -t, 0.0)
-    # Three stringers along x between the decks (the fork openings lie between them).
+    # Between the decks (the fork openings lie between the supports).
     s_w = 0.10 * width / 1.10
-    for i, yc in enumerate((-(width - s_w) / 2, 0.0, (width - s_w) / 2)):
-        add(f"stringer_{i}", -length / 2, length / 2, yc - s_w / 2, yc + s_w / 2, -(height - t), -t)
+    ys = (-(width - s_w) / 2, 0.0, (width - s_w) / 2)
+    if supports == "stringers":
+        for i, yc in enumerate(ys):
+            add(f"stringer_{i}", -length / 2, length / 2, yc - s_w / 2, yc + s_w / 2, -(height - t), -t)
+    else:
+        b_l = 0.14 * length / 1.10
+        for i, yc in enumerate(ys):
+            for j, xc in enumerate((-(length - b_l) / 2, 0.0, (length - b_l) / 2)):
+                add(f"block_{i}{j}", xc - b_l / 2, xc + b_l / 2, yc - s_w / 2, yc + s_w / 2, -(height - t), -t)
     # Bottom deck: three boards across the tines.
     for i, (x0, x1) in enumerate(_board_layout(length, [0.14 * scale] * 3)):
         add(f"bottom_board_{i}", x0, x1, -width / 2, width / 2, -height, -(height - t))
