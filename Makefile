@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: venv
-	MPLBACKEND=Agg $(VENV)/bin/palletrack kinematics
+	MPLBACKEND=Agg $(VENV)/bin/palletrack reproduce --out out/demo
 
 test: venv
 	MPLBACKEND=Agg $(VENV)/bin/python -m pytest -q

@@ -7,6 +7,7 @@ reports. Heavy imports happen inside the commands so ``--help`` stays instant.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -56,9 +57,10 @@ def _progress_factory(enabled: bool):
         def update(t: float, t_max: float) -> None:
             bar.total = t_max
             bar.n = min(t, t_max)
-            bar.refresh()
             if t >= t_max:
                 bar.close()
+            else:
+                bar.refresh()
         return update
 
     return for_run
@@ -138,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenMP threads (small_gicp) that spin while waiting steal the core the simulator and
+    # the other tracker thread need; measured in bench/tracker.py (README, "Tracker").
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .config import ConfigError
 
     args = build_parser().parse_args(argv)

@@ -102,7 +102,7 @@ def run_scenario(
     wall = time.perf_counter() - wall0
     env.close()
     if on_progress is not None:
-        on_progress(t_max, t_max)
+        on_progress(obs.t, obs.t)  # the run ended here
 
     trace = Trace(
         **{

@@ -23,7 +23,7 @@ def results_table(records: list[RunRecord]) -> str:
             f"{r.scenario:<14} {r.controller:<8} {r.outcome:<10} {_f(r.drag_mm, '8.1f')} "
             f"{_f(r.final_fork_tilt_deg, '10.2f')} {_f(r.final_true_relative_tilt_deg, '9.2f')} "
             f"{_f(r.final_estimated_relative_tilt_deg, '8.2f')} {_f(r.tilt_error_rms_deg, '8.3f')} "
-            f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.unload_time_s, '8.1f')}"
+            f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.tracker_latency_median_ms, '6.1f')} {_f(r.unload_time_s, '8.1f')}"
         )
         if r.halt_reason:
             reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.halt_reason}")

@@ -1,0 +1,77 @@
+"""End to end: the controller drives the MuJoCo simulator through the paper's Cases 1 and 2.
+
+Outcomes come from the physics: nothing here scripts them. Tolerances:
+- drag < 5 mm is the definition of "not dragged" (issue 5);
+- the fork must end within 0.5 deg of the bed's final pitch: the controller stops re-aiming
+  inside the 0.25 deg threshold, plus the hydraulics' dead band and lag;
+- the estimate's RMS error vs truth below 0.1 deg: the tracker is specified to 0.05 deg at
+  2 mm noise in clean synthetic frames; the simulated camera adds 0.1 % of depth.
+"""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from palletrack.config import load_config
+from palletrack.experiments.runner import run_scenario
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def case1():
+    return run_scenario(load_config(), "paper-sim-1")
+
+
+def test_case1_proposed_completes_without_drag_and_aligns_to_the_bed(case1):
+    rec, tr = case1.record, case1.trace
+    assert rec.controller == "proposed"
+    assert rec.outcome == "completed", rec.halt_reason
+    assert rec.drag_mm < 5.0
+    bed_final = tr.surface_pitch[-1]
+    assert math.degrees(bed_final) == pytest.approx(-4.0, abs=0.3)  # the bed sank 3 -> 4 deg "up"
+    assert abs(tr.tilt[-1] - bed_final) < math.radians(0.5)
+    assert abs(rec.final_true_relative_tilt_deg) < 0.25
+    assert rec.tilt_error_rms_deg < 0.1
+    # it released the switch before withdrawing, and withdrew only when parallel
+    t_off = next(t for t, e in rec.events if e.startswith("limit switch off"))
+    t_w = tr.phase_start("withdrawing")
+    assert t_w >= t_off
+    i_w = int((tr.t >= t_w).argmax())
+    assert abs(tr.true_relative_tilt[i_w]) < math.radians(0.35)
+
+
+def test_case2_no_control_halts_with_the_switch_on():
+    r = run_scenario(load_config(), "paper-sim-2")
+    assert r.record.controller == "none"
+    assert r.record.outcome == "halted"
+    assert "limit switch still on" in r.record.halt_reason
+    assert "withdrawing" not in r.trace.phase  # it never tried to pull out
+    assert abs(r.trace.tilt[-1]) < math.radians(0.3)  # the tilt was never moved
+    assert bool(r.trace.limit_switch[-1])
+
+
+def test_simulate_cli_writes_record_config_and_plot(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "palletrack.cli", "simulate", "paper-sim-2", "--out", str(out), "--no-progress",
+         "--set", "controller.stall_timeout_s=2.0"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    records = json.loads((out / "results.json").read_text())
+    assert [r["scenario"] for r in records] == ["paper-sim-2"]
+    assert records[0]["outcome"] == "halted"
+    assert (out / "paper-sim-2_none.png").stat().st_size > 10_000
+    assert "stall_timeout_s: 2.0" in (out / "paper-sim-2_none.config.yaml").read_text()
+    assert "paper-sim-2" in proc.stdout and "halted" in proc.stdout
+
+
+def test_unknown_scenario_is_a_clear_error():
+    proc = subprocess.run([sys.executable, "-m", "palletrack.cli", "simulate", "no-such-case", "--no-progress"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "no-such-case" in proc.stderr and "Traceback" not in proc.stderr
