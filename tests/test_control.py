@@ -313,3 +313,17 @@ def test_aligned_frames_must_come_with_the_fork_standing_still():
     assert ctl.step(0.24, state(h=0.980, switch=False), CLOUD).phase is Phase.ALIGNING
     # settled: second consecutive aligned frame at the same height -> withdraw
     assert ctl.step(0.44, state(h=0.9795, switch=False), CLOUD).phase is Phase.WITHDRAWING
+
+
+def test_witness_halts_when_switch_says_released_but_tracker_says_carried():
+    # a limit switch that drops out while the pallet is still carried (height offset ~0)
+    ctl, tracker = make(FakeWorld(0.0), release_extra_descent=0.0, witness_release=0.003, witness_timeout=1.0)
+    ctl.step(0.0, state(h=1.0), CLOUD)
+    cmd = None
+    for k in range(1, 100):
+        tracker.override = [est(0.8, height=0.0005)]  # never aligned, never resting
+        cmd = ctl.step(0.02 * k, state(h=0.999, switch=False), CLOUD if k % 10 == 0 else None)
+        if cmd.phase is Phase.HALTED:
+            break
+    assert cmd.phase is Phase.HALTED
+    assert "says released" in ctl.halt_reason and "still carried" in ctl.halt_reason

@@ -99,9 +99,11 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_scenarios(args) -> int:
-    from .sim import SCENARIOS
+    from .sim import SCENARIOS, scenario_config
 
+    cfg = _load(args, with_overrides=False)
     for name, sc in SCENARIOS.items():
+        scenario_config(cfg, sc, args.overrides)  # validates the scenario on this config
         print(f"{name:<22} controller={sc.controller:<8} {sc.description}")
     return 0
 
@@ -135,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("scenarios", help="list the registered scenarios")
+    _add_config_args(p)
     p.set_defaults(func=cmd_scenarios)
     return parser
 
@@ -151,6 +154,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"palletrack: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
     except KeyError as exc:  # unknown scenario name
         if args.command in ("simulate", "reproduce"):
             print(f"palletrack: {exc.args[0] if exc.args else exc}", file=sys.stderr)

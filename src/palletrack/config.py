@@ -234,6 +234,7 @@ class ControllerConfig(_Model):
     camera_timeout_s: float = PosFloat
     max_roll_deg: float = PosFloat
     witness_height_m: float = PosFloat
+    witness_release_m: float = PosFloat
     witness_timeout_s: float = PosFloat
     timeout_s: float = PosFloat
 

@@ -87,7 +87,9 @@ controller:
   camera_timeout_s: 1.0         # no camera frame for this long while tracking is needed: halt
   max_roll_deg: 2.0             # |pallet - fork roll| beyond this: halt (the fork cannot roll)
   witness_height_m: 0.03        # tracker says the pallet rests this far above the fork...
-  witness_timeout_s: 1.5        # ...while the switch says loaded, for this long: halt
+  witness_release_m: 0.003      # or the switch says released, but the tracker's height offset
+                                #   stays below this while aligning,
+  witness_timeout_s: 1.5        # ...for this long: halt (the sensors disagree)
   timeout_s: 120.0
 
 sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"

@@ -79,6 +79,7 @@ class ControllerParams:
     camera_timeout: float = 1.0
     max_roll: float = math.radians(2.0)
     witness_height: float = 0.03
+    witness_release: float = 0.003
     witness_timeout: float = 1.5
     timeout: float = 120.0
 
@@ -102,6 +103,7 @@ class ControllerParams:
             camera_timeout=c.camera_timeout_s,
             max_roll=c.max_roll,
             witness_height=c.witness_height_m,
+            witness_release=c.witness_release_m,
             witness_timeout=c.witness_timeout_s,
             timeout=c.timeout_s,
         )
@@ -133,6 +135,7 @@ class _Memory:
     estimate_t: float = -math.inf
     tracking: bool = False
     release_height: float | None = None
+    align_since: float | None = None
     aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
@@ -342,8 +345,25 @@ class UnloadController:
 
     def _aligning(self, info: StepInfo, t: float, s: ForkState) -> ForkCommand:
         m, p = self.mem, self.params
+        if m.align_since is None:
+            m.align_since = t
+        est = self._fresh_estimate(t)
+        if (
+            self.needs_tracking
+            and not s.limit_switch
+            and est is not None
+            and t - m.align_since > p.witness_timeout
+            and est.height_offset < p.witness_release
+        ):
+            return self._halt(
+                info,
+                f"sensors disagree: the limit switch says released but the tracker says the pallet is still "
+                f"carried (height offset {1000 * est.height_offset:.1f} mm after {t - m.align_since:.1f} s): "
+                "check the limit switch",
+            )
         if s.limit_switch:
             # the load bears on the heel again (e.g. the tilt moved the heel up): lower further
+            m.align_since = None
             self._set_phase(info, Phase.LOWERING, t)
             m.stall_ref = (t, s.fork_height)
             return self._command(info, -p.lower_speed, 0.0)
