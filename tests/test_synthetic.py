@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from palletrack.config import load_config
-from palletrack.kinematics import ForkState, make_camera, make_kinematics, se3
+from palletrack.kinematics import ForkState, make_camera, se3
 from palletrack.synthetic import (
     LOADS,
     NO_NOISE,
@@ -21,16 +20,6 @@ from palletrack.synthetic import (
     pallet_model,
     support_plane,
 )
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config()
-
-
-@pytest.fixture(scope="module")
-def kin(cfg):
-    return make_kinematics(cfg)
 
 
 @pytest.fixture(scope="module")

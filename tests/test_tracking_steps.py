@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import small_gicp
 
-from palletrack.config import load_config
-from palletrack.kinematics import ForkState, OrientedBox, make_camera, make_kinematics, se3
+from palletrack.kinematics import ForkState, OrientedBox, make_camera, se3
 from palletrack.synthetic import NO_NOISE, DepthNoise, SyntheticDepthCamera, ground_plane, pallet_model
 from palletrack.tracking import (
     DOF_NAMES,
@@ -23,16 +22,6 @@ from palletrack.tracking import (
     sample_crop,
 )
 from palletrack.tracking.steps import _denoise_pixels, adjoint, geometric_information
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config()
-
-
-@pytest.fixture(scope="module")
-def kin(cfg):
-    return make_kinematics(cfg)
 
 
 @pytest.fixture(scope="module")
