@@ -327,3 +327,23 @@ def test_witness_halts_when_switch_says_released_but_tracker_says_carried():
             break
     assert cmd.phase is Phase.HALTED
     assert "says released" in ctl.halt_reason and "still carried" in ctl.halt_reason
+
+
+@pytest.mark.parametrize("bad", [dict(h=7.0), dict(h=-0.3), dict(tilt=20 * DEG)])
+def test_halt_on_implausible_state(bad):
+    ctl, _ = make(FakeWorld(0.0))
+    cmd = ctl.step(0.0, state(**bad), CLOUD)
+    assert cmd.phase is Phase.HALTED and "implausible" in ctl.halt_reason
+    assert cmd.lift_velocity == 0.0 and cmd.drive_velocity == 0.0
+
+
+def test_malformed_camera_frame_halts_instead_of_crashing():
+    class Picky(FakeTracker):
+        def update(self, points_C, state):
+            raise ValueError(f"points_C: expected (N, 3) or (H, W, 3), got {points_C.shape}")
+
+    world = FakeWorld(0.0)
+    ctl = UnloadController(ControllerParams(), KIN, Picky(world))
+    ctl.step(0.0, state(), CLOUD)
+    cmd = ctl.step(0.02, state(), np.zeros((5, 2)))
+    assert cmd.phase is Phase.HALTED and "bad camera frame" in ctl.halt_reason

@@ -50,6 +50,9 @@ __all__ = [
 ]
 
 
+_TILT_SLACK = math.radians(1.0)  # a tilt sensor may read a little past the mechanical stops
+
+
 class TrackerLike(Protocol):
     """What the controller needs of a tracker (``palletrack.tracking.PalletTracker``)."""
 
@@ -192,6 +195,9 @@ class UnloadController:
         if state is not None:
             if not state.is_finite():
                 return self._halt(info, f"invalid truck state (non-finite values): {state}")
+            problem = self._implausible(state)
+            if problem:
+                return self._halt(info, f"implausible truck state: {problem}")
             m.last_state = state
             m.last_state_t = state.stamp if state.stamp is not None else t
         if m.last_state is None:
@@ -227,6 +233,19 @@ class UnloadController:
             return self._withdrawing(info, t, s)
         raise AssertionError(f"unhandled phase {self.phase}")
 
+    def _implausible(self, s: ForkState) -> str | None:
+        """A state outside the truck's joint ranges (with sensor slack) is not believed."""
+        g = self.kin.geometry
+        h_lo, h_hi = g.fork_height_range
+        if not (h_lo - 0.05 <= s.fork_height <= h_hi + 0.05):
+            return f"fork height {s.fork_height:.3f} m outside [{h_lo:.2f}, {h_hi:.2f}] m"
+        if not (self._tilt_lo - _TILT_SLACK <= s.tilt <= self._tilt_hi + _TILT_SLACK):
+            return (
+                f"tilt {math.degrees(s.tilt):.2f} deg outside "
+                f"[{math.degrees(self._tilt_lo):.1f}, {math.degrees(self._tilt_hi):.1f}] deg"
+            )
+        return None
+
     # --- tracking -----------------------------------------------------------------------
     def _tracking_needed(self) -> bool:
         return self.needs_tracking and self.phase in (Phase.LOWERING, Phase.ALIGNING)
@@ -247,7 +266,12 @@ class UnloadController:
             m.tracking = True
             self._event(t, "tracking started")
             return None
-        est = self.tracker.update(cloud, s)
+        try:
+            est = self.tracker.update(cloud, s)
+        except (TypeError, ValueError) as exc:  # a malformed frame (shape, dtype) from the driver
+            if self.needs_tracking:
+                return self._halt(info, f"bad camera frame: {exc}")
+            return None
         info.estimate = est
         if not est.valid:
             m.invalid_frames += 1
