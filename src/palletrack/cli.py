@@ -81,7 +81,7 @@ def cmd_reproduce(args) -> int:
     cfg = _load(args, with_overrides=False)
     names = args.scenarios or PAPER_SCENARIOS
     bars = _progress_factory(not args.no_progress)
-    results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars)
+    results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars, seed=args.seed)
     _report(results, args.out)
     return 0
 
@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--out", type=Path, default=Path("out/reproduce"))
     p.add_argument("--scenarios", nargs="*", default=None, help="subset of scenario names (default: the paper's eight)")
+    p.add_argument("--seed", type=int, default=None, help="replace every scenario's seed (noise, cabbage layout)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_reproduce)
 

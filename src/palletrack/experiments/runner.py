@@ -175,12 +175,18 @@ def reproduce(
     names: Sequence[str] = PAPER_SCENARIOS,
     extra_overrides: Sequence[str] = (),
     on_run: Callable[[str], Callable[[float, float], None] | None] | None = None,
+    seed: int | None = None,
 ) -> list[RunResult]:
-    """Run the paper's scenarios, write results.json, configs, per-run and summary plots."""
+    """Run the paper's scenarios, write results.json, configs, per-run and summary plots.
+
+    ``seed`` replaces every scenario's own seed (sensor noise, cabbage layout) when given.
+    """
     results = []
     for name in names:
         progress = on_run(name) if on_run is not None else None
-        results.append(run_scenario(base_cfg, name, extra_overrides=extra_overrides, on_progress=progress))
+        results.append(
+            run_scenario(base_cfg, name, seed=seed, extra_overrides=extra_overrides, on_progress=progress)
+        )
     write_results(results, out)
     sims = [(r.trace, r.record) for r in results if r.record.scenario.startswith("paper-sim")]
     trucks = [(r.trace, r.record) for r in results if r.record.scenario.startswith("paper-truck")]

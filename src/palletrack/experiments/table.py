@@ -14,7 +14,7 @@ def _f(v, fmt: str) -> str:
 def results_table(records: list[RunRecord]) -> str:
     head = (
         f"{'scenario':<14} {'ctrl':<8} {'outcome':<10} {'drag mm':>8} {'fork tilt°':>10} "
-        f"{'true rel°':>9} {'est rel°':>8} {'err RMS°':>8} {'track Hz':>8} {'unload s':>8}"
+        f"{'true rel°':>9} {'est rel°':>8} {'err RMS°':>8} {'track Hz':>8} {'ICP ms':>6} {'unload s':>8}"
     )
     lines = [head, "-" * len(head)]
     reasons = []
