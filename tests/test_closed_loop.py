@@ -75,3 +75,28 @@ def test_unknown_scenario_is_a_clear_error():
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert "no-such-case" in proc.stderr and "Traceback" not in proc.stderr
+
+
+# The paper's other outcomes (issue 5, "What the results must show"): Case 3 completes
+# without drag; Case 4 releases the switch with the cage on the tips and drags; all four
+# real-truck conditions complete without drag with the estimate converged below 0.25 deg.
+@pytest.mark.parametrize(
+    "name, outcome",
+    [("paper-sim-3", "completed"), ("paper-sim-4", "dragged")]
+    + [(f"paper-truck-{i}", "completed") for i in range(1, 5)],
+)
+def test_paper_outcomes(name, outcome):
+    r = run_scenario(load_config(), name)
+    rec = r.record
+    assert rec.outcome == outcome, (rec.halt_reason, rec.drag_mm)
+    if outcome == "completed":
+        assert rec.drag_mm < 5.0
+        assert abs(rec.final_estimated_relative_tilt_deg) < 0.25
+        assert abs(rec.final_true_relative_tilt_deg) < 0.25
+        # the fork ends parallel to the surface, whichever way it slopes
+        assert abs(r.trace.tilt[-1] - r.trace.surface_pitch[-1]) < math.radians(0.5)
+    else:
+        # the switch opened while the tips still carried the load, and it withdrew anyway
+        assert rec.controller == "none"
+        assert "withdrawing" in r.trace.phase
+        assert rec.drag_mm > 50.0
