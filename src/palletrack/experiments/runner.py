@@ -23,7 +23,7 @@ from ..tracking import make_tracker
 from .plots import plot_run, plot_summary
 from .records import RunRecord, Trace, classify, drag_during
 
-__all__ = ["RunResult", "run_scenario", "reproduce", "PAPER_SCENARIOS", "write_results"]
+__all__ = ["RunResult", "TraceRecorder", "run_scenario", "reproduce", "PAPER_SCENARIOS", "write_results"]
 
 PAPER_SCENARIOS = [f"paper-sim-{i}" for i in range(1, 5)] + [f"paper-truck-{i}" for i in range(1, 5)]
 DEG = 180.0 / math.pi
@@ -36,6 +36,61 @@ class RunResult:
     config: Config
 
 
+class TraceRecorder:
+    """Collects a :class:`Trace` from :func:`palletrack.sim.run_episode`: the simulator's
+    truth plus what the controller measured, estimated and commanded at every step."""
+
+    def __init__(self, controller, on_progress: Callable[[float, float], None] | None = None, t_max: float = 0.0):
+        self.ctl = controller
+        self.on_progress = on_progress
+        self.t_max = t_max
+        self.rows: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__}
+        self.last_state = None
+
+    def on_reset(self, env, obs) -> None:
+        self.last_state = obs.state
+
+    def on_step(self, obs, cmd) -> None:
+        if obs.state is not None:
+            self.last_state = obs.state
+        info = self.ctl.last_info
+        # during the episode's tail the controller is not stepped: no new estimate then
+        e = info.estimate if info is not None and info.t == obs.t else None
+        tr, s, r = obs.truth, self.last_state, self.rows
+        r["t"].append(obs.t)
+        r["phase"].append(cmd.phase.value)
+        r["fork_height"].append(s.fork_height if s else math.nan)
+        r["tilt"].append(s.tilt if s else math.nan)
+        r["tilt_reference"].append(cmd.tilt_reference)
+        r["limit_switch"].append(bool(s.limit_switch) if s else False)
+        r["lift_command"].append(cmd.lift_velocity)
+        r["drive_command"].append(cmd.drive_velocity)
+        r["est_relative_tilt"].append(e.relative_tilt if e is not None and e.valid else math.nan)
+        r["est_height_offset"].append(e.height_offset if e is not None and e.valid else math.nan)
+        r["est_valid"].append(math.nan if e is None else float(e.valid))
+        r["est_elapsed"].append(e.elapsed_s if e is not None else math.nan)
+        r["true_relative_tilt"].append(tr.relative_tilt)
+        r["true_fork_tilt"].append(tr.tilt)
+        r["pallet_surface_xy"].append(np.asarray(tr.pallet_displacement_xy, dtype=float))
+        r["pallet_displacement"].append(tr.pallet_displacement)
+        r["surface_pitch"].append(tr.surface_pitch)
+        if self.on_progress is not None and len(r["t"]) % 25 == 0:
+            self.on_progress(obs.t, self.t_max)
+
+    def on_end(self, log) -> None:
+        if self.on_progress is not None:
+            t_end = self.rows["t"][-1] if self.rows["t"] else 0.0
+            self.on_progress(t_end, t_end)  # the run ended here
+
+    def trace(self) -> Trace:
+        return Trace(
+            **{
+                k: (v if k == "phase" else np.asarray(v, dtype=bool if k == "limit_switch" else float))
+                for k, v in self.rows.items()
+            }
+        )
+
+
 def run_scenario(
     base_cfg: Config,
     name: str,
@@ -45,73 +100,31 @@ def run_scenario(
     settle_s: float = 1.0,
     on_progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
-    """Run one scenario to the controller's end (DONE/HALTED) or the scenario's time limit.
+    """Run one scenario to the controller's end (DONE/HALTED, then ``settle_s`` holding still
+    so that what the pallet does after the tines are out is measured) or the scenario's
+    time limit.
 
-    ``controller``: ``"proposed"``, ``"none"`` or ``None`` for the scenario's own choice.
-    ``on_progress(t, t_max)`` is called now and then (for a progress bar).
+    ``controller``: ``"proposed"``, ``"none"`` or ``None`` for the scenario's own choice;
+    ``extra_overrides`` go on top of the scenario's own. ``on_progress(t, t_max)`` is called
+    now and then (for a progress bar).
     """
-    from ..sim import UnloadEnv, get_scenario
+    from ..sim import UnloadEnv, get_scenario, run_episode
 
     scenario = get_scenario(name)
     kind = controller or scenario.controller
     env = UnloadEnv(base_cfg, scenario, overrides=extra_overrides, seed=seed)
-    seed = env.seed
     cfg = env.cfg
     kin = make_kinematics(cfg)
     ctl = make_controller(cfg, kind, tracker=make_tracker(cfg), kinematics=kin)
-    t_max = scenario.max_duration_s
-
-    rows: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__}
+    recorder = TraceRecorder(ctl, on_progress, scenario.max_duration_s)
     wall0 = time.perf_counter()
-    obs = env.reset()
-    t_end = None
-    last_state = obs.state
-    while obs.t < t_max:
-        if obs.state is not None:
-            last_state = obs.state
-        cmd = ctl.step(obs.t, obs.state, obs.cloud)
-        info = ctl.last_info
-        e = info.estimate
-        tr = obs.truth
-        s = last_state
-        rows["t"].append(obs.t)
-        rows["phase"].append(cmd.phase.value)
-        rows["fork_height"].append(s.fork_height if s else math.nan)
-        rows["tilt"].append(s.tilt if s else math.nan)
-        rows["tilt_reference"].append(cmd.tilt_reference)
-        rows["limit_switch"].append(bool(s.limit_switch) if s else False)
-        rows["lift_command"].append(cmd.lift_velocity)
-        rows["drive_command"].append(cmd.drive_velocity)
-        rows["est_relative_tilt"].append(e.relative_tilt if e is not None and e.valid else math.nan)
-        rows["est_height_offset"].append(e.height_offset if e is not None and e.valid else math.nan)
-        rows["est_valid"].append(math.nan if e is None else float(e.valid))
-        rows["est_elapsed"].append(e.elapsed_s if e is not None else math.nan)
-        rows["true_relative_tilt"].append(tr.relative_tilt)
-        rows["true_fork_tilt"].append(tr.tilt)
-        rows["pallet_surface_xy"].append(np.asarray(tr.pallet_displacement_xy, dtype=float))
-        rows["pallet_displacement"].append(tr.pallet_displacement)
-        rows["surface_pitch"].append(tr.surface_pitch)
-        if on_progress is not None and len(rows["t"]) % 25 == 0:
-            on_progress(obs.t, t_max)
-        if cmd.phase in (Phase.DONE, Phase.HALTED):
-            if t_end is None:
-                t_end = obs.t
-            if obs.t - t_end >= settle_s:  # let the pallet settle, to measure what stays
-                break
-        obs = env.step(cmd)
+    try:
+        run_episode(env, ctl, scenario.max_duration_s, recorder=recorder, tail_s=settle_s)
+    finally:
+        env.close()
     wall = time.perf_counter() - wall0
-    env.close()
-    if on_progress is not None:
-        on_progress(obs.t, obs.t)  # the run ended here
-
-    trace = Trace(
-        **{
-            k: (v if k == "phase" else np.asarray(v, dtype=bool if k == "limit_switch" else float))
-            for k, v in rows.items()
-        }
-    )
-    record = summarize(trace, ctl, kind, name, seed, wall)
-    return RunResult(record, trace, cfg)
+    record = summarize(recorder.trace(), ctl, kind, name, env.seed, wall)
+    return RunResult(record, recorder.trace(), cfg)
 
 
 def summarize(trace: Trace, ctl, kind: str, name: str, seed: int, wall: float) -> RunRecord:
