@@ -7,6 +7,7 @@ transform convention and :mod:`palletrack.kinematics.truck` for the chain.
 from . import se3
 from .box import OrientedBox
 from .camera import CameraIntrinsics
+from .relative import PalletFork, pallet_relative_to_fork
 from .truck import (
     ForkState,
     MastMapping,
@@ -22,6 +23,8 @@ __all__ = [
     "se3",
     "OrientedBox",
     "CameraIntrinsics",
+    "PalletFork",
+    "pallet_relative_to_fork",
     "ForkState",
     "MastMapping",
     "PalletGeometry",
