@@ -48,7 +48,10 @@ class ForkState:
 
     ``odometry`` is the chassis travel along x of ``o`` since some reference (m, positive
     forward). ``limit_switch`` is True while a load bears on the heel of the fork.
-    ``stamp`` is the time the state was measured (s), when known.
+    ``stamp`` is the time the state was received, on the controller's own monotonic clock
+    (s); the controller judges staleness by it alone. ``truck_stamp`` is the truck's own
+    time of the measurement, on the truck's clock (a diagnostic: the two clocks are not
+    compared).
     """
 
     reach: float
@@ -57,6 +60,7 @@ class ForkState:
     limit_switch: bool
     odometry: float = 0.0
     stamp: float | None = None
+    truck_stamp: float | None = None
 
     def is_finite(self) -> bool:
         return all(math.isfinite(v) for v in (self.reach, self.fork_height, self.tilt, self.odometry))

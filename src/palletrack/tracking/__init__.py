@@ -12,6 +12,7 @@ Two levels:
 from __future__ import annotations
 
 from .estimate import TrackingEstimate
+from .frame import Frame
 from .steps import (
     DOF_NAMES,
     DenoiseParams,
@@ -32,6 +33,7 @@ from .tracker import CropSettings, Gates, PalletTracker, TooFewPoints, TrackerNo
 
 __all__ = [
     "TrackingEstimate",
+    "Frame",
     "PalletTracker",
     "TrackerNotStarted",
     "TooFewPoints",
