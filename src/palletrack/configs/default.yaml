@@ -91,6 +91,16 @@ controller:
                                 #   stays below this while aligning,
   witness_timeout_s: 1.5        # ...for this long: halt (the sensors disagree)
   timeout_s: 120.0
+  max_frame_age_s: 0.5          # a frame older than this on arrival is rejected; nor is an estimate from one used
+  align_timeout_s: 15.0         # aligning for longer than this: halt
+  limit_switch_debounce_s: 0.1  # the switch must keep a new value this long to count (soft contacts chatter)
+  withdraw_distance_tolerance_m: 0.05  # withdrawal bound: what the tines and clear_margin_m need, plus this
+  withdraw_time_factor: 1.5     # time bound = factor * distance bound / withdraw_speed_m_s + 2 s
+  odometry_stall_timeout_s: 0.6 # drive commanded but odometry not advancing for this long: halt
+  odometry_speed_tolerance: 0.5 # odometry faster than (1 + this) * commanded speed: halt
+  withdraw_drag_halt_m: 0.003   # tracking sees the pallet follow the fork by more than this while withdrawing: halt
+  withdraw_odometry_disagreement_m: 0.03  # the pallet's apparent motion and odometry differ by more: halt
+  state_history_s: 1.0          # truck states kept to interpolate the state at a frame's stamp
 
 sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"
   physics_hz: 600               # physics step 1/600 s: 50 Hz control and 5/10/15/30 Hz camera divide it
@@ -207,3 +217,21 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     tilt_deg: 0.0
     reach_m: 0.10
     chassis_x_m: 0.0
+  tracker_latency_s: null       # estimate available this long after its frame (sim time); null = measured compute time
+  faults:                       # injected by the simulator, all off; times are sim seconds from the run's start
+    odometry_freeze_at_s: null  # reported odometry stops changing from this time
+    odometry_scale: 1.0         # reported travel = true travel * scale
+    limit_switch_stuck: null    # null | "on" | "off" (quote them: bare on/off are YAML booleans, also accepted)
+    limit_switch_stuck_at_s: 0.0
+    camera_dropout_s: null      # [start, end]: no frames
+    camera_freeze_s: null       # [start, end]: the same image repeated with new stamps
+    camera_latency_s: 0.0       # a frame captured at t arrives at t + latency, stamped t
+    state_dropout_s: null       # [start, end]: no truck state
+    state_clock_offset_s: 0.0   # added to the truck's own stamps (ForkState.truck_stamp) only
+    tilt_sensor_bias_deg: 0.0   # added to the reported tilt
+    # calibration errors the controller does not know about (the world is built with them)
+    camera_pitch_error_deg: 0.0 # true camera mount pitched down by this much more
+    camera_xyz_error_m: [0.0, 0.0, 0.0]  # true camera mount offset (inner-mast frame)
+    mast_slope_error: 0.0       # true inner-mast slopes = truck.mast.slopes * (1 + this)
+    pallet_offset_m: [0.0, 0.0] # pallet placed [dx further out along the tines, dy to the left]
+    pallet_yaw_deg: 0.0         # and turned about z by this

@@ -32,7 +32,7 @@ from typing import Any, Iterable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, steps_per_period
 from ..control import ForkCommand, Phase
 from ..kinematics import ForkState, make_camera, se3
 from .camera import DepthCamera
@@ -162,14 +162,6 @@ class NullRecorder:
         pass
 
 
-def _steps(physics_hz: float, rate_hz: float, key: str) -> int:
-    ratio = physics_hz / rate_hz
-    n = int(round(ratio))
-    if n < 1 or abs(ratio - n) > 1e-9 * ratio:
-        raise ConfigError([f"{key}: period is not a whole number of physics steps (sim.physics_hz / rate = {ratio:.6g})"])
-    return n
-
-
 class UnloadEnv:
     """The simulated unloading scene around one truck, one pallet and one surface.
 
@@ -213,9 +205,9 @@ class UnloadEnv:
         self.cfg = cfg
         self.seed = int(seed if seed is not None else (scenario.seed if scenario is not None else 0))
         s = cfg.sim
-        self.n_control = _steps(s.physics_hz, s.control_hz, "sim.control_hz")
-        self.n_state = _steps(s.physics_hz, s.truck_state_hz, "sim.truck_state_hz")
-        self.n_camera = _steps(s.physics_hz, cfg.camera.rate_hz, "camera.rate_hz")
+        self.n_control = steps_per_period(s.physics_hz, s.control_hz, "sim.control_hz")
+        self.n_state = steps_per_period(s.physics_hz, s.truck_state_hz, "sim.truck_state_hz")
+        self.n_camera = steps_per_period(s.physics_hz, cfg.camera.rate_hz, "camera.rate_hz")
         seq = np.random.SeedSequence(self.seed)
         build_seed, self._noise_seed = seq.spawn(2)
         self.scene = build_scene(cfg, int(build_seed.generate_state(1)[0]))

@@ -39,7 +39,6 @@ __all__ = [
     "SurfaceLayout",
     "SceneLayout",
     "Scene",
-    "check_sim_config",
     "build_scene",
     "bed_spring",
 ]
@@ -115,56 +114,6 @@ class Scene:
     layout: SceneLayout
     cfg: Config
     kin: TruckKinematics
-
-
-# --------------------------------------------------------------------------------------
-# checks that need more than one config section
-# --------------------------------------------------------------------------------------
-def check_sim_config(cfg: Config) -> None:
-    """Cross-section checks for the simulator; raises :class:`ConfigError` naming the keys."""
-    problems = []
-    s = cfg.sim
-    rate = cfg.camera.rate_hz
-    ratio = s.physics_hz / rate
-    if abs(ratio - round(ratio)) > 1e-9 * ratio:
-        problems.append(
-            f"camera.rate_hz: camera period {1e3 / rate:.4g} ms is not a whole number of physics steps "
-            f"of {1e3 / s.physics_hz:.4g} ms (sim.physics_hz={s.physics_hz:g})"
-        )
-    p, t, pm = cfg.pallet, cfg.truck.tines, s.pallet_model
-    if pm.top_boards * pm.top_board_width_m > p.length_m:
-        problems.append("sim.pallet_model.top_board_width_m: the top boards do not fit in pallet.length_m")
-    if pm.bottom_boards * pm.bottom_board_width_m > p.length_m:
-        problems.append("sim.pallet_model.bottom_board_width_m: the bottom boards do not fit in pallet.length_m")
-    pocket = (pm.stringer_width_m / 2.0, p.width_m / 2.0 - pm.stringer_width_m)
-    tine = (t.spacing_m / 2.0 - t.width_m / 2.0, t.spacing_m / 2.0 + t.width_m / 2.0)
-    if not (pocket[0] < tine[0] and tine[1] < pocket[1]):
-        problems.append(
-            f"sim.pallet_model.stringer_width_m: the tines (y {tine[0]:.3f}..{tine[1]:.3f} m) do not fit "
-            f"in the pockets between the stringers (y {pocket[0]:.3f}..{pocket[1]:.3f} m)"
-        )
-    if t.length_m + p.heel_gap_m > p.length_m:
-        problems.append("truck.tines.length_m: the tines stick out of the pallet's far face (sim needs them inside)")
-    lo, hi = cfg.truck.tilt_range_deg
-    if not lo <= s.initial.tilt_deg <= hi:
-        problems.append(f"sim.initial.tilt_deg: {s.initial.tilt_deg} outside truck.tilt_range_deg {lo}..{hi}")
-    lo, hi = cfg.truck.reach_range_m
-    if not lo <= s.initial.reach_m <= hi:
-        problems.append(f"sim.initial.reach_m: {s.initial.reach_m} outside truck.reach_range_m {lo}..{hi}")
-    if s.load.kind == "cabbage_cage":
-        c = s.load.cage
-        inner = min(c.size_m[0], c.size_m[1]) - 2 * c.wall_thickness_m
-        if 2 * max(c.cabbage_semi_axes_m) * (1 + c.size_jitter) > inner:
-            problems.append("sim.load.cage.cabbage_semi_axes_m: a cabbage does not fit in the cage")
-    if s.surface.kind == "bed":
-        b = s.bed
-        for y in b.load_y_m:
-            if abs(y) < (p.width_m + b.load_size_m[1]) / 2.0 + 0.05:
-                problems.append(f"sim.bed.load_y_m: a load at y={y} overlaps our pallet's landing spot")
-        if b.hinge_depth_m <= b.thickness_m:
-            problems.append("sim.bed.hinge_depth_m: must exceed sim.bed.thickness_m (the hinge sits below the slab)")
-    if problems:
-        raise ConfigError(problems)
 
 
 # --------------------------------------------------------------------------------------
@@ -556,7 +505,6 @@ def initial_fork_height(kin: TruckKinematics, surface: SurfaceLayout, chassis_x:
 
 def build_scene(cfg: Config, seed: int = 0) -> Scene:
     """Compile the MuJoCo scene for ``cfg`` (``seed`` decides the cabbages' sizes and layout)."""
-    check_sim_config(cfg)
     b = _Builder(cfg, seed)
     s = cfg.sim
     b.header()
