@@ -35,6 +35,8 @@ class TrackingEstimate:
       perturbations in the pallet's own frame, twist order (roll, pitch, yaw, x, y, z); its
       eigenvalues say how well each direction was observed (see the README, "Tracker").
       NaN when no registration ran.
+    - ``T_o_pallet``: the estimated pallet pose (top-surface centre) in o at the frame's
+      fork state; NaN when invalid.
     """
 
     valid: bool
@@ -52,6 +54,7 @@ class TrackingEstimate:
     num_measured: int = 0
     elapsed_s: float = 0.0
     information: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    T_o_pallet: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

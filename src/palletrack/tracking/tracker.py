@@ -306,6 +306,7 @@ class PalletTracker:
             pallet_tilt_change=motion.pallet_tilt_change,
             height_offset=motion.height_offset,
             relative_roll=motion.relative_roll,
+            T_o_pallet=motion.T_o_pallet,
             **numbers,
         )
 
