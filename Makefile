@@ -3,13 +3,13 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench bench-deps clean
+.PHONY: venv demo test test-pythons bench bench-deps clean
 
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install -q -e '.[dev]'
+	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev]'
 	touch $(STAMP)
 
 demo: venv
@@ -17,6 +17,11 @@ demo: venv
 
 test: venv
 	MPLBACKEND=Agg $(VENV)/bin/python -m pytest -q
+
+# A venv per CPython 3.11/3.12/3.13 found (.venvs/), the fast tests on each; not part of CI.
+# PYTHONS="3.13" PYTEST_ARGS="-q" make test-pythons: other interpreters / the whole suite.
+test-pythons:
+	tools/test-pythons.sh
 
 bench: venv
 	$(VENV)/bin/python bench/tracker.py
@@ -28,7 +33,7 @@ bench-deps: venv
 		echo "installing libusb-1.0-0 (needed by open3d)"; \
 		apt-get install -y libusb-1.0-0 || { apt-get update && apt-get install -y libusb-1.0-0; }; \
 	fi
-	$(VENV)/bin/python -m pip install -q -e '.[dev,compare]'
+	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev,compare]'
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) .venvs out .pytest_cache

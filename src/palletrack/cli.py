@@ -7,9 +7,61 @@ reports. Heavy imports happen inside the commands so ``--help`` stays instant.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from pathlib import Path
+
+
+class CommandError(Exception):
+    """An expected failure of a command (unknown scenario, missing extra, diverged
+    simulation): reported on one line, without a traceback. Bugs are not caught."""
+
+    def __init__(self, message: str, exit_code: int = 2):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+# optional packages -> the pip extra that installs them (pyproject.toml)
+_EXTRA_OF = {"mujoco": "sim", "tqdm": "sim", "matplotlib": "plots"}
+
+
+def _require(command: str, modules: list[str]) -> None:
+    """Fail with the extra to install before a command starts work it cannot finish."""
+    missing = []
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:  # the package is there but broken: a real error
+                raise
+            missing.append(module)
+    if missing:
+        extras = ",".join(dict.fromkeys(_EXTRA_OF[m] for m in missing))
+        raise CommandError(
+            f"`palletrack {command}` needs {', '.join(missing)}, not installed: "
+            f"pip install 'palletrack[{extras}]' (or `make venv` in a checkout)"
+        )
+
+
+def _sim_modules(args) -> list[str]:
+    """What simulate/reproduce import: the simulator, plots, and tqdm for the bars."""
+    return ["mujoco", "matplotlib"] + ([] if args.no_progress else ["tqdm"])
+
+
+def _check_scenarios(cfg, names, overrides) -> None:
+    """Every name registered and its config valid (with the user's overrides), before the
+    first run starts: a typo in the fifth name should not cost four simulations."""
+    from .sim import SCENARIOS, scenario_config
+
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        raise CommandError(
+            f"unknown scenario{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
+            f"known: {', '.join(SCENARIOS)}"
+        )
+    for name in names:
+        scenario_config(cfg, SCENARIOS[name], overrides)  # raises ConfigError
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -74,31 +126,48 @@ def _report(results, out: Path) -> None:
     print(f"\nwrote {out / 'results.json'}, effective configs and plots in {out}/")
 
 
+def _diverged(exc) -> CommandError:
+    return CommandError(f"simulation diverged: {exc}", exit_code=1)
+
+
 def cmd_reproduce(args) -> int:
+    _require("reproduce", _sim_modules(args))
     from .experiments.runner import PAPER_SCENARIOS, reproduce
+    from .sim import SimulationDiverged
 
     # --set goes on top of each scenario's own overrides, so it is passed separately
     cfg = _load(args, with_overrides=False)
     names = args.scenarios or PAPER_SCENARIOS
+    _check_scenarios(cfg, names, args.overrides)
     bars = _progress_factory(not args.no_progress)
-    results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars, seed=args.seed)
+    try:
+        results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars, seed=args.seed)
+    except SimulationDiverged as exc:
+        raise _diverged(exc) from exc
     _report(results, args.out)
     return 0
 
 
 def cmd_simulate(args) -> int:
+    _require("simulate", _sim_modules(args))
     from .experiments.runner import run_scenario, write_results
+    from .sim import SimulationDiverged
 
     cfg = _load(args, with_overrides=False)
+    _check_scenarios(cfg, [args.scenario], args.overrides)
     bars = _progress_factory(not args.no_progress)
-    r = run_scenario(cfg, args.scenario, controller=args.controller, seed=args.seed,
-                     extra_overrides=args.overrides, on_progress=bars(args.scenario) if bars else None)
+    try:
+        r = run_scenario(cfg, args.scenario, controller=args.controller, seed=args.seed,
+                         extra_overrides=args.overrides, on_progress=bars(args.scenario) if bars else None)
+    except SimulationDiverged as exc:
+        raise _diverged(exc) from exc
     write_results([r], args.out)
     _report([r], args.out)
     return 0
 
 
 def cmd_scenarios(args) -> int:
+    _require("scenarios", ["mujoco"])  # the registry lives in palletrack.sim
     from .sim import SCENARIOS, scenario_config
 
     cfg = _load(args, with_overrides=False)
@@ -155,14 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"palletrack: {exc}", file=sys.stderr)
         return 2
+    except CommandError as exc:
+        print(f"palletrack: {exc}", file=sys.stderr)
+        return exc.exit_code
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0
-    except KeyError as exc:  # unknown scenario name
-        if args.command in ("simulate", "reproduce"):
-            print(f"palletrack: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-            return 2
-        raise
 
 
 if __name__ == "__main__":
