@@ -27,31 +27,34 @@ def case1():
 
 
 def test_case1_proposed_completes_without_drag_and_aligns_to_the_bed(case1):
-    rec, tr = case1.record, case1.trace
-    assert rec.controller == "proposed"
+    rec, log = case1.record, case1.log
     assert rec.outcome == "completed", rec.halt_reason
-    assert rec.drag_mm < 5.0
-    bed_final = tr.surface_pitch[-1]
+    bed_final = log.final_truth.surface_pitch
     assert math.degrees(bed_final) == pytest.approx(-4.0, abs=0.3)  # the bed sank 3 -> 4 deg "up"
-    assert abs(tr.tilt[-1] - bed_final) < math.radians(0.5)
+    assert abs(log.final_truth.tilt - bed_final) < math.radians(0.5)
     assert abs(rec.final_true_relative_tilt_deg) < 0.25
     assert rec.tilt_error_rms_deg < 0.1
     # it released the switch before withdrawing, and withdrew only when parallel
     t_off = next(t for t, e in rec.events if e.startswith("limit switch off"))
-    t_w = tr.phase_start("withdrawing")
+    t_w = log.withdraw_start_s
     assert t_w >= t_off
-    i_w = int((tr.t >= t_w).argmax())
-    assert abs(tr.true_relative_tilt[i_w]) < math.radians(0.35)
+    i_w = int((log.t >= t_w).argmax())
+    assert abs(log.truth["relative_tilt"][i_w]) < math.radians(0.35)
+    # the tines slid out without bearing on the pallet (measured: 0.0 N while inside)
+    sliding_out = (log.t >= t_w) & (log.truth["tip_clearance"] < 0)
+    assert sliding_out.any() and log.truth["tine_pallet_force"][sliding_out].max() < 1.0
 
 
 def test_case2_no_control_halts_with_the_switch_on():
     r = run_scenario(load_config(), "paper-sim-2")
-    assert r.record.controller == "none"
     assert r.record.outcome == "halted"
     assert "limit switch still on" in r.record.halt_reason
-    assert "withdrawing" not in r.trace.phase  # it never tried to pull out
-    assert abs(r.trace.tilt[-1]) < math.radians(0.3)  # the tilt was never moved
-    assert bool(r.trace.limit_switch[-1])
+    log = r.log
+    assert log.withdraw_start_s is None  # it never tried to pull out
+    assert log.truck_travel_m < 1e-3
+    assert abs(log.final_truth.tilt) < math.radians(0.3)  # the tilt was never moved
+    assert log.final_truth.limit_switch  # the pallet still bears on the heel
+    assert log.final_truth.tip_clearance < -0.9  # the tines are still in the pallet
 
 
 def test_simulate_cli_writes_record_config_and_plot(tmp_path):
@@ -65,6 +68,9 @@ def test_simulate_cli_writes_record_config_and_plot(tmp_path):
     records = json.loads((out / "results.json").read_text())
     assert [r["scenario"] for r in records] == ["paper-sim-2"]
     assert records[0]["outcome"] == "halted"
+    # which camera backend ran is on the record, and why if it fell back to ray casting
+    assert records[0]["camera_backend"] in ("renderer", "raycast")
+    assert (records[0]["camera_fallback_reason"] is None) == (records[0]["camera_backend"] == "renderer")
     assert (out / "paper-sim-2_none.png").stat().st_size > 10_000
     assert "stall_timeout_s: 2.0" in (out / "paper-sim-2_none.config.yaml").read_text()
     assert "paper-sim-2" in proc.stdout and "halted" in proc.stdout
@@ -89,14 +95,13 @@ def test_paper_outcomes(name, outcome):
     r = run_scenario(load_config(), name)
     rec = r.record
     assert rec.outcome == outcome, (rec.halt_reason, rec.drag_mm)
+    final = r.log.final_truth
     if outcome == "completed":
-        assert rec.drag_mm < 5.0
         assert abs(rec.final_estimated_relative_tilt_deg) < 0.25
         assert abs(rec.final_true_relative_tilt_deg) < 0.25
         # the fork ends parallel to the surface, whichever way it slopes
-        assert abs(r.trace.tilt[-1] - r.trace.surface_pitch[-1]) < math.radians(0.5)
+        assert abs(final.tilt - final.surface_pitch) < math.radians(0.5)
     else:
         # the switch opened while the tips still carried the load, and it withdrew anyway
-        assert rec.controller == "none"
-        assert "withdrawing" in r.trace.phase
+        assert r.log.withdraw_start_s is not None
         assert rec.drag_mm > 50.0

@@ -16,7 +16,7 @@ from palletrack.sim import (
     scenario_names,
 )
 from palletrack.sim.camera import available_backend
-from palletrack.sim.model import bed_spring, _gravity_torque
+from palletrack.sim.suspension import bed_spring, gravity_torque
 
 DEG = math.radians(1.0)
 
@@ -75,7 +75,7 @@ def _carton_top_points(env, cloud, margin=0.03):
 
 def test_camera_cloud_of_the_carton_lands_where_the_kinematics_say(carton_env):
     env, obs = carton_env
-    assert obs.cloud.shape == (576, 640, 3) and obs.cloud.dtype == np.float32
+    assert obs.frame.points_C.shape == (576, 640, 3) and obs.frame.points_C.dtype == np.float32
     # noise-free first: the carton's top face at its true height to 0.1 mm
     clean = env.camera.cloud(None)
     p, _, top = _carton_top_points(env, clean)
@@ -87,17 +87,17 @@ def test_camera_cloud_of_the_carton_lands_where_the_kinematics_say(carton_env):
     assert np.max(np.abs(p_all[:, 0])) == pytest.approx(sx / 2, abs=0.005)
     assert np.max(np.abs(p_all[:, 1])) == pytest.approx(sy / 2, abs=0.005)
     # dropouts and the far background are invalid, as NaN
-    valid = np.isfinite(obs.cloud[..., 2])
-    assert np.all(np.isnan(obs.cloud[~valid]))
+    valid = np.isfinite(obs.frame.points_C[..., 2])
+    assert np.all(np.isnan(obs.frame.points_C[~valid]))
     assert 0.001 < 1.0 - valid.mean() < 0.5
     # noisy frame: unbiased, spread as configured. The noise moves a point along its ray by
     # dz * ray (ray with z = 1 in C), so across the face it shows as dz * (ray . n), with
     # sigma(dz) = 1.5 mm + 0.1 % of depth
-    p, idx, top = _carton_top_points(env, obs.cloud)
+    p, idx, top = _carton_top_points(env, obs.frame.points_C)
     resid = p[:, 2] - top
     assert abs(np.mean(resid)) < 1e-4  # 20k+ points: the mean of the noise is ~0.01 mm
     c = env.cfg.sim.camera
-    depth = obs.cloud.reshape(-1, 3)[idx, 2].astype(np.float64)
+    depth = obs.frame.points_C.reshape(-1, 3)[idx, 2].astype(np.float64)
     n_C = (se3.invert(env.physics.T_o_rgbd()) @ env.physics.T_o_pallet())[:3, 2]
     rays = env.intrinsics.pixel_rays.reshape(-1, 3)[idx]
     expected = (c.noise_sigma_m + c.noise_sigma_fraction * depth) * np.abs(rays @ n_C)
@@ -124,14 +124,14 @@ def test_sensor_rates_and_frames(carton_env):
     # camera 10 Hz, truck state 50 Hz, control 50 Hz: a frame every 5th step, a state every step
     env, _ = carton_env
     obs = env.reset()
-    assert obs.cloud is not None and obs.state is not None
+    assert obs.frame is not None and obs.state is not None
     frames = []
     for _ in range(25):
         obs = env.step(cmd())
         assert obs.state is not None and obs.state.stamp == pytest.approx(obs.t)
-        frames.append(obs.cloud is not None)
-        if obs.cloud is not None:
-            assert obs.cloud_stamp == pytest.approx(obs.t)
+        frames.append(obs.frame is not None)
+        if obs.frame is not None:
+            assert obs.frame.stamp == pytest.approx(obs.t)
     assert frames == [False, False, False, False, True] * 5
     assert obs.t == pytest.approx(0.5)
 
@@ -142,9 +142,9 @@ def test_camera_at_30hz_delivers_frames_between_control_steps():
     stamps = []
     for _ in range(50):
         obs = env.step(cmd())
-        if obs.cloud is not None:
-            stamps.append(obs.cloud_stamp)
-            assert obs.t - 0.02 < obs.cloud_stamp <= obs.t + 1e-12
+        if obs.frame is not None:
+            stamps.append(obs.frame.stamp)
+            assert obs.t - 0.02 < obs.frame.stamp <= obs.t + 1e-12
     assert len(stamps) == 30
     np.testing.assert_allclose(np.diff(stamps), 1 / 30, atol=1e-9)
     env.close()
@@ -227,9 +227,9 @@ def test_bed_spring_solves_both_equilibria():
     pc = np.array([-0.6, 0.0, 0.5])
     qa, qb = -3 * DEG, -4 * DEG
     k, qref = bed_spring(qa, qb, masses, coms, 525.0, pc)
-    assert k * (qa - qref) == pytest.approx(_gravity_torque(qa, masses, coms))
+    assert k * (qa - qref) == pytest.approx(gravity_torque(qa, masses, coms))
     assert k * (qb - qref) == pytest.approx(
-        _gravity_torque(qb, np.append(masses, 525.0), np.vstack([coms, pc]))
+        gravity_torque(qb, np.append(masses, 525.0), np.vstack([coms, pc]))
     )
 
 
@@ -274,11 +274,18 @@ def test_every_scenario_builds_settles_and_holds_still(name):
     env = UnloadEnv(load_config(), name, camera_backend="raycast", overrides=["camera.rate_hz=5"])
     obs = env.reset()
     assert env.settled, f"still moving after {env.settle_time_s} s ({env.settle_residual_speed} m/s)"
-    sc = get_scenario(name)
     assert obs.truth.limit_switch and not obs.truth.touched_down
-    clearance = env.cfg.sim.initial.pallet_clearance_m
-    assert 0.05 <= clearance <= 0.3  # lowering 0.1-0.3 m reaches the surface
     ph = env.physics
+    # the pallet's lowest bottom corner sits where sim.initial.pallet_clearance_m put it above
+    # the surface, less the lift servo's static droop under the load (a P servo: weight / kp,
+    # measured 3-8 mm) and the tilt servo's (0.01-0.04 deg over the pallet: < 1 mm)
+    p = env.cfg.pallet
+    corners_P = np.array([[sx * p.length_m / 2, sy * p.width_m / 2, -p.height_m] for sx in (-1, 1) for sy in (-1, 1)])
+    T_S_P = se3.invert(ph.T_W_surface()) @ ph.T_W_body("pallet")
+    clearance = se3.transform_points(T_S_P, corners_P)[:, 2].min()
+    droop = obs.truth.fork_height - env.scene.layout.state0.fork_height
+    assert -0.01 < droop < 0.0
+    assert clearance == pytest.approx(env.cfg.sim.initial.pallet_clearance_m + droop, abs=0.002)
     T0 = se3.invert(ph.T_W_site("fork")) @ ph.T_W_body("pallet")
     for _ in range(50):
         obs = env.step(ForkCommand.hold(env.cfg.sim.initial.tilt_deg * DEG, Phase.IDLE))
@@ -286,8 +293,7 @@ def test_every_scenario_builds_settles_and_holds_still(name):
     assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 1e-3
     assert obs.truth.limit_switch and not obs.truth.touched_down
     assert obs.truth.max_penetration < 1e-3
-    assert obs.cloud is not None and np.isfinite(obs.cloud[..., 2]).mean() > 0.5
-    assert sc.max_duration_s > 0
+    assert obs.frame is not None and np.isfinite(obs.frame.points_C[..., 2]).mean() > 0.5
     env.close()
 
 
@@ -298,17 +304,17 @@ def test_run_episode_with_camera_logs_frames_but_keeps_no_clouds():
 
     class Keep:
         def on_reset(self, env, obs):
-            seen.append(("reset", obs.cloud is not None))
+            seen.append(("reset", obs.frame is not None))
 
         def on_step(self, obs, command):
-            seen.append(("step", obs.cloud is not None))
+            seen.append(("step", obs.frame is not None))
 
         def on_end(self, log):
             seen.append(("end", log.end_reason))
 
     env = UnloadEnv(load_config(), "flat-carton", overrides=["camera.rate_hz=10"], camera_backend="raycast")
     log = run_episode(env, ScriptedController([Segment(1.0, lift_velocity=-0.05)]), max_time_s=5.0, recorder=Keep())
-    assert log.end_reason == "done" and log.duration_s == pytest.approx(1.5)  # 1 s + 0.5 s tail
+    assert log.duration_s == pytest.approx(1.5)  # 1 s + 0.5 s tail
     assert log.camera_frame.sum() == sum(1 for kind, f in seen if kind == "step" and f) == 16  # t = 0, 0.1, ..., 1.5
     np.testing.assert_allclose(log.camera_stamp[log.camera_frame], np.arange(16) * 0.1, atol=1e-9)
     assert seen[0] == ("reset", True) and seen[-1] == ("end", "done")

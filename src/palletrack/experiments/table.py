@@ -29,4 +29,7 @@ def results_table(records: list[RunRecord]) -> str:
             reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.halt_reason}")
     if reasons:
         lines += ["", "halt reasons:"] + reasons
+    fallbacks = sorted({r.camera_fallback_reason for r in records if r.camera_fallback_reason})
+    if fallbacks:
+        lines += ["", "camera: ray casting instead of the depth renderer:"] + [f"  {why}" for why in fallbacks]
     return "\n".join(lines)

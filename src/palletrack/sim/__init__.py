@@ -9,7 +9,7 @@ Entry points::
     from palletrack.sim import UnloadEnv, run_episode, scenario_names
 
     env = UnloadEnv(load_config(), "paper-sim-1")      # scenario overrides applied
-    log = run_episode(env, controller)                  # controller.step(t, state, cloud)
+    log = run_episode(env, controller)                  # controller.step(t, state, frame)
     log.drag_m, log.truth["relative_tilt"], log.state_tilt, ...
 """
 
@@ -18,21 +18,14 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .camera import DepthCamera  # noqa: E402
-from .env import (  # noqa: E402
-    Controller,
-    EpisodeLog,
-    GroundTruth,
-    NullRecorder,
-    Observation,
-    Recorder,
-    UnloadEnv,
-    make_env,
-    run_episode,
-)
+from .env import Observation, UnloadEnv, make_env  # noqa: E402
+from .episode import Controller, EpisodeLog, NullRecorder, Recorder, run_episode  # noqa: E402
 from .model import Scene, build_scene  # noqa: E402
+from .names import MissingName  # noqa: E402
 from .physics import ContactSummary, Physics, SimulationDiverged  # noqa: E402
 from .scenarios import SCENARIOS, Scenario, get_scenario, register, scenario_config, scenario_names  # noqa: E402
 from .scripted import ScriptedController, Segment  # noqa: E402
+from .truth import GroundTruth  # noqa: E402
 
 __all__ = [
     "Controller",
@@ -40,6 +33,7 @@ __all__ = [
     "DepthCamera",
     "EpisodeLog",
     "GroundTruth",
+    "MissingName",
     "NullRecorder",
     "Observation",
     "Physics",

@@ -7,19 +7,24 @@ Two backends give the same planar depth (tested against each other):
   (``sensorsize`` + ``focal``) as :class:`~palletrack.kinematics.CameraIntrinsics`;
 - ``raycast``: ``mujoco.mj_multiRay`` through every pixel centre (no GL needed, ~30 ms).
 
+``auto`` takes the renderer when a GL context can be made and otherwise ray casts; the
+camera keeps why (``fallback_reason``), and every run's record says which backend ran.
+
 Both see geom groups 0 (scene) and 1 (tines) only: the truck's mast, carriage and
 backrest are hidden from the camera.
 """
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
 
 from ..kinematics import CameraIntrinsics
-from .model import GROUP_SCENE, GROUP_TINES
+from .mjcf import GROUP_SCENE, GROUP_TINES
+from .names import require_id
 
 __all__ = ["DepthCamera", "available_backend"]
 
@@ -27,12 +32,26 @@ _GEOMGROUP = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
 _GEOMGROUP[[GROUP_SCENE, GROUP_TINES]] = 1
 
 
+#: What making a GL context raises when there is none (no EGL/OSMesa library, no device,
+#: no display, a bad MUJOCO_GL). A ValueError (e.g. an image larger than the offscreen
+#: buffer) is a bug in the scene and is not caught.
+_NO_GL = (RuntimeError, ImportError, mujoco.FatalError)
+
+
+def _open_renderer(model: mujoco.MjModel, width: int, height: int) -> tuple[mujoco.Renderer | None, str | None]:
+    """A depth renderer and None, or None and why no GL context could be made."""
+    try:
+        return mujoco.Renderer(model, height=height, width=width), None
+    except _NO_GL as exc:
+        gl = os.environ.get("MUJOCO_GL", "<unset>")
+        return None, f"no OpenGL context (MUJOCO_GL={gl}): {type(exc).__name__}: {exc}"
+
+
 def available_backend(model: mujoco.MjModel, width: int, height: int) -> tuple[str, str | None]:
     """``("renderer", None)`` if an OpenGL context can be made, else ``("raycast", why)``."""
-    try:
-        r = mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:  # no display, no EGL, ...: the ray caster needs none
-        return "raycast", f"{type(exc).__name__}: {exc}"
+    r, why = _open_renderer(model, width, height)
+    if r is None:
+        return "raycast", why
     r.close()
     return "renderer", None
 
@@ -65,20 +84,21 @@ class DepthCamera:
         self.noise_sigma_m = noise_sigma_m
         self.noise_sigma_fraction = noise_sigma_fraction
         self.invalid_fraction = invalid_fraction
-        self.fallback_reason: str | None = None
         if backend not in ("auto", "renderer", "raycast"):
             raise ValueError(f"camera backend must be auto, renderer or raycast, not {backend!r}")
+        self.requested_backend = backend
+        #: why ``auto`` fell back to ray casting (None: it did not)
+        self.fallback_reason: str | None = None
         self._renderer = None
         if backend in ("auto", "renderer"):
-            try:
-                self._renderer = mujoco.Renderer(model, height=intrinsics.height, width=intrinsics.width)
-            except Exception as exc:
+            self._renderer, why = _open_renderer(model, intrinsics.width, intrinsics.height)
+            if self._renderer is None:
                 if backend == "renderer":
-                    raise RuntimeError(f"depth renderer unavailable (try backend 'raycast'): {exc}") from exc
-                self.fallback_reason = f"{type(exc).__name__}: {exc}"
+                    raise RuntimeError(f"depth renderer unavailable (try backend 'raycast'): {why}")
+                self.fallback_reason = why
         self.backend = "renderer" if self._renderer is not None else "raycast"
-        self._cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "rgbd")
-        self._site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "rgbd")
+        self._cam_id = require_id(model, mujoco.mjtObj.mjOBJ_CAMERA, "rgbd")
+        self._site_id = require_id(model, mujoco.mjtObj.mjOBJ_SITE, "rgbd")
         if self._renderer is not None:
             self._renderer.enable_depth_rendering()
             opt = mujoco.MjvOption()

@@ -1,8 +1,7 @@
 """The MuJoCo scene, generated from the config: reach truck, pallet, load, target surface.
 
-Nothing here is hand-kept XML: :func:`build_scene` writes MJCF from the same config the
-kinematics use (:func:`palletrack.kinematics.make_kinematics`), so that the simulated
-camera sits at ``kin.T_o_rgbd(state)`` and the simulated fork at ``kin.T_o_fork(state)``.
+:func:`build_scene` lays the scene out (:mod:`.layout`), writes it as MJCF
+(:mod:`.mjcf`), sizes the bed's suspension (:mod:`.suspension`) and compiles it.
 
 World frame ``W``: on the ground, axes like ``o``; ``o`` coincides with ``W`` when the
 chassis joint is 0 and ``sim.initial.chassis_x_m`` is 0. Bodies (joint in brackets)::
@@ -27,82 +26,14 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import mujoco
-import numpy as np
 
 from ..config import Config, ConfigError
-from ..kinematics import ForkState, TruckKinematics, make_camera, make_kinematics, se3
+from ..kinematics import ForkState, TruckKinematics, se3
+from .layout import SceneLayout, initial_fork_height, pallet_mass_and_com
+from .mjcf import MjcfBuilder, mjcf_values
+from .suspension import bed_damping
 
-__all__ = [
-    "GROUP_SCENE",
-    "GROUP_TINES",
-    "GROUP_TRUCK",
-    "SurfaceLayout",
-    "SceneLayout",
-    "Scene",
-    "build_scene",
-    "bed_spring",
-]
-
-GROUP_SCENE = 0
-GROUP_TINES = 1
-GROUP_TRUCK = 2
-STEEL_DENSITY = 7850.0
-GRAVITY = 9.81
-
-
-def _v(*values) -> str:
-    flat = []
-    for v in values:
-        flat.extend(np.atleast_1d(np.asarray(v, dtype=np.float64)).tolist())
-    return " ".join(f"{x:.10g}" for x in flat)
-
-
-def _quat(R: np.ndarray) -> np.ndarray:
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R[:3, :3], dtype=np.float64).reshape(9))
-    return q
-
-
-@dataclass(frozen=True)
-class SurfaceLayout:
-    """The target surface at the start of an episode.
-
-    ``T_W_S0``: surface frame ``S`` at the start: on the top face at the near edge,
-    x along the surface (away from the truck), z its normal. ``pitch0``: its pitch in o
-    (negative for ``up``). For a bed, ``bed_q0`` is the hinge angle at the start (the
-    equilibrium with its loads), ``bed_T_bed_S`` the surface frame in the bed body and
-    ``stiffness``/``springref``/``damping`` the suspension (damping set after compiling).
-    """
-
-    kind: str
-    direction: str
-    pitch0: float
-    T_W_S0: np.ndarray
-    bed_q0: float = 0.0
-    bed_T_bed_S: np.ndarray | None = None
-    bed_hinge_W: np.ndarray | None = None
-    stiffness: float = 0.0
-    springref: float = 0.0
-
-    def height_at(self, x_W: np.ndarray | float) -> np.ndarray | float:
-        """Surface height (m) at world x at the start (the plane through ``T_W_S0``)."""
-        p = self.T_W_S0[:3, 3]
-        n = self.T_W_S0[:3, 2]
-        return p[2] - n[0] * (np.asarray(x_W) - p[0]) / n[2]
-
-
-@dataclass(frozen=True)
-class SceneLayout:
-    """Geometry decided when the scene was built (all poses in W unless named otherwise)."""
-
-    T_W_o0: np.ndarray  # chassis frame o at the start
-    state0: ForkState  # joint values at the start (noise free)
-    T_W_pallet0: np.ndarray
-    cabbage_poses0: np.ndarray  # (N, 7): position + quaternion (w, x, y, z) in W
-    cabbage_semi_axes: np.ndarray  # (N, 3)
-    surface: SurfaceLayout
-    landing_x_W: float  # x of the pallet's centre at the start (where it will land)
-    carried_mass: float  # pallet + load (+ cabbages), kg
+__all__ = ["Scene", "build_scene"]
 
 
 @dataclass
@@ -116,396 +47,10 @@ class Scene:
     kin: TruckKinematics
 
 
-# --------------------------------------------------------------------------------------
-# suspension
-# --------------------------------------------------------------------------------------
-def _gravity_torque(q: float, masses: np.ndarray, coms_bed: np.ndarray) -> float:
-    """Gravity torque about +y of the hinge (N m) at hinge angle q of CoMs given in the bed frame."""
-    R = se3.rot_y(q)[:3, :3]
-    x_W = (coms_bed @ R.T)[:, 0]
-    return float(GRAVITY * np.sum(masses * x_W))
-
-
-def bed_spring(
-    q_loaded: float,
-    q_with_pallet: float,
-    masses: np.ndarray,
-    coms_bed: np.ndarray,
-    pallet_mass: float,
-    pallet_com_bed: np.ndarray,
-) -> tuple[float, float]:
-    """Torsional spring ``(stiffness N m/rad, springref rad)`` that holds the bed at
-    ``q_loaded`` with ``masses`` (the bed and its loads, CoMs in the bed frame) and at
-    ``q_with_pallet`` once ``pallet_mass`` is added at ``pallet_com_bed``.
-
-    Equilibrium: ``k (q - q_ref) = tau_gravity(q)`` at both angles (exact, angles included).
-    """
-    tau_a = _gravity_torque(q_loaded, masses, coms_bed)
-    tau_b = _gravity_torque(
-        q_with_pallet, np.append(masses, pallet_mass), np.vstack([coms_bed, pallet_com_bed[None]])
-    )
-    k = (tau_b - tau_a) / (q_with_pallet - q_loaded)
-    if not k > 0:
-        raise ConfigError(["sim.bed: the loads and angles ask for a non-positive spring stiffness"])
-    q_ref = q_loaded - tau_a / k
-    return float(k), float(q_ref)
-
-
-# --------------------------------------------------------------------------------------
-# builder
-# --------------------------------------------------------------------------------------
-class _Builder:
-    def __init__(self, cfg: Config, seed: int):
-        self.cfg = cfg
-        self.s = cfg.sim
-        self.kin = make_kinematics(cfg)
-        self.rng = np.random.default_rng(seed)
-        self.root = ET.Element("mujoco", model="palletrack_unload")
-
-    # --- small helpers ----------------------------------------------------------------
-    def geom(self, parent, name, size, pos=(0, 0, 0), quat=None, kind="box", group=GROUP_SCENE,
-             collide=True, **attrs):
-        a = {"name": name, "type": kind, "size": _v(size), "pos": _v(pos), "group": str(group)}
-        if quat is not None:
-            a["quat"] = _v(quat)
-        if not collide:
-            a["contype"] = "0"
-            a["conaffinity"] = "0"
-        a.update({k: (v if isinstance(v, str) else _v(v)) for k, v in attrs.items()})
-        return ET.SubElement(parent, "geom", a)
-
-    @staticmethod
-    def inertial(body, mass, pos=(0, 0, 0), box=(0.5, 0.5, 0.5)):
-        bx, by, bz = box
-        I = mass / 12.0 * np.array([by**2 + bz**2, bx**2 + bz**2, bx**2 + by**2])
-        ET.SubElement(body, "inertial", pos=_v(pos), mass=_v(mass), diaginertia=_v(I))
-
-    # --- scene parts ------------------------------------------------------------------
-    def header(self):
-        s, c = self.s, self.s.contact
-        ET.SubElement(self.root, "compiler", angle="radian", autolimits="true")
-        ET.SubElement(
-            self.root,
-            "option",
-            timestep=_v(1.0 / s.physics_hz),
-            integrator=c.integrator,
-            cone=c.cone,
-            impratio=_v(c.impratio),
-            solver=c.solver,
-            iterations=str(c.solver_iterations),
-            tolerance=_v(c.solver_tolerance),
-            gravity=_v(0, 0, -GRAVITY),
-        )
-        ET.SubElement(self.root, "size", memory="64M")
-        vis = ET.SubElement(self.root, "visual")
-        ET.SubElement(vis, "global", offwidth=str(self.cfg.camera.width_px), offheight=str(self.cfg.camera.height_px))
-        ET.SubElement(vis, "map", znear="0.02", zfar="40")
-        ET.SubElement(self.root, "statistic", extent="5", center="1 0 1")
-        default = ET.SubElement(self.root, "default")
-        ET.SubElement(default, "geom", solref=_v(c.solref_time_s, 1.0), condim="3")
-        self.world = ET.SubElement(self.root, "worldbody")
-        ET.SubElement(self.world, "light", pos="0 0 6", dir="0 0 -1", directional="true")
-        self.geom(self.world, "ground", (30, 30, 0.1), kind="plane", friction=(self.s.contact.ground_friction, 0.005, 1e-4),
-                  priority="2", rgba=(0.5, 0.5, 0.5, 1))
-
-    def truck(self, chassis_x: float, state0: ForkState):
-        s, kin, g = self.s, self.kin, self.kin.geometry
-        tines = self.cfg.truck.tines
-        truck_rgba = (0.9, 0.6, 0.1, 1)
-        chassis = ET.SubElement(self.world, "body", name="chassis", pos=_v(chassis_x, 0, 0))
-        ET.SubElement(chassis, "joint", name="chassis_x", type="slide", axis="1 0 0")
-        self.inertial(chassis, s.drive.chassis_mass_kg, pos=(-0.6, 0, 0.5), box=(1.6, 1.2, 1.0))
-        self.geom(chassis, "chassis_body", (0.8, 0.55, 0.5), pos=(-0.6, 0, 0.5), group=GROUP_TRUCK,
-                  collide=False, rgba=truck_rgba)
-
-        reach = ET.SubElement(chassis, "body", name="reach", pos=_v(g.reach_base_x, 0, 0))
-        ET.SubElement(reach, "joint", name="reach", type="slide", axis="1 0 0", range=_v(g.reach_range))
-        self.inertial(reach, s.reach.mass_kg, pos=(-0.1, 0, 1.0), box=(0.2, 1.0, 2.0))
-        for side in (-1, 1):  # outer mast rails
-            self.geom(reach, f"outer_mast_{'lr'[side > 0]}", (0.04, 0.05, 1.1), pos=(-0.12, side * 0.45, 1.1),
-                      group=GROUP_TRUCK, collide=False, rgba=(0.3, 0.3, 0.3, 1))
-
-        inner = ET.SubElement(reach, "body", name="inner_mast", pos="0 0 0", gravcomp="1")
-        ET.SubElement(inner, "joint", name="inner_mast", type="slide", axis="0 0 1")
-        self.inertial(inner, 1.0, pos=(-0.06, 0, 1.1), box=(0.1, 0.9, 2.2))
-        for side in (-1, 1):
-            self.geom(inner, f"inner_mast_{'lr'[side > 0]}", (0.03, 0.04, 1.1), pos=(-0.06, side * 0.38, 1.1),
-                      group=GROUP_TRUCK, collide=False, rgba=(0.4, 0.4, 0.4, 1))
-        T_inr_C = g.T_inr_C
-        ET.SubElement(inner, "site", name="rgbd", pos=_v(T_inr_C[:3, 3]), quat=_v(_quat(T_inr_C)), size="0.02",
-                      group="4")
-        # MuJoCo cameras look along -z with +y up: the optical frame turned half a turn about x.
-        R_cam = T_inr_C[:3, :3] @ se3.rot_x(math.pi)[:3, :3]
-        cam = self.cfg.camera
-        intr = make_camera(self.cfg)
-        pixel = 1e-5  # any sensor pixel pitch: only the ratios focal/pitch matter
-        ET.SubElement(
-            inner,
-            "camera",
-            name="rgbd",
-            pos=_v(T_inr_C[:3, 3]),
-            quat=_v(_quat(R_cam)),
-            resolution=f"{cam.width_px} {cam.height_px}",
-            sensorsize=_v(cam.width_px * pixel, cam.height_px * pixel),
-            focal=_v(intr.fx * pixel, intr.fy * pixel),
-            principal=_v((intr.cx - (cam.width_px - 1) / 2.0) * pixel, ((cam.height_px - 1) / 2.0 - intr.cy) * pixel),
-        )
-
-        ax, az = g.tilt_axis_from_heel
-        carriage = ET.SubElement(reach, "body", name="carriage", pos=_v(g.heel_x + ax, 0, az))
-        ET.SubElement(carriage, "joint", name="lift", type="slide", axis="0 0 1", range=_v(g.fork_height_range))
-        self.inertial(carriage, s.lift.carriage_mass_kg, pos=(-0.02, 0, 0.3), box=(0.1, 1.0, 0.6))
-        self.geom(carriage, "carriage_plate", (0.02, 0.5, 0.3), pos=(-0.02, 0, 0.3), group=GROUP_TRUCK,
-                  collide=False, rgba=truck_rgba)
-
-        fork = ET.SubElement(carriage, "body", name="fork", pos="0 0 0")
-        ET.SubElement(fork, "joint", name="tilt", type="hinge", axis="0 1 0", range=_v(g.tilt_range),
-                      damping=_v(s.tilt.joint_damping_nm_s_per_rad), armature=_v(s.tilt.armature_kg_m2))
-        T_tilt_fork = kin.T_tilt_fork
-        hx, hz = T_tilt_fork[0, 3], T_tilt_fork[2, 3]  # heel in the tilt frame
-        ET.SubElement(fork, "site", name="fork", pos=_v(hx, 0, hz), size="0.02", group="4")
-        tf = (s.contact.tine_friction, 0.005, 1e-4)
-        L, w, th = tines.length_m, tines.width_m, tines.thickness_m
-        zone = s.limit_switch.zone_length_m
-        for name, y in (("l", tines.spacing_m / 2.0), ("r", -tines.spacing_m / 2.0)):
-            self.geom(fork, f"tine_{name}", (L / 2, w / 2, th / 2), pos=(hx + L / 2, y, hz - th / 2),
-                      group=GROUP_TINES, priority="1", friction=tf, density=_v(STEEL_DENSITY),
-                      solref=_v(s.contact.tine_solref_time_s, 1.0), rgba=(0.2, 0.2, 0.25, 1))
-            # vertical shank of the L-shaped tine, up the carriage
-            self.geom(fork, f"shank_{name}", (th / 2, w / 2, 0.3), pos=(hx - th / 2, y, hz - th + 0.3),
-                      group=GROUP_TRUCK, collide=False, density=_v(STEEL_DENSITY), rgba=(0.2, 0.2, 0.25, 1))
-            # the limit switch's touch zone on the tine's top at the heel
-            # (wider than the tine and starting behind the heel, so that contact points on
-            # the tine's edges never sit on the zone's boundary)
-            ET.SubElement(fork, "site", name=f"switch_{name}", type="box", pos=_v(hx + zone / 2 - 0.005, y, hz),
-                          size=_v(zone / 2 + 0.005, w / 2 + 0.01, 0.005), group="4")
-        # load backrest just behind the heel: stops a pallet sliding back off the tines
-        self.geom(fork, "backrest", (0.02, 0.55, 0.4), pos=(hx - th - 0.02, 0, hz + 0.4), group=GROUP_TRUCK,
-                  priority="1", friction=tf, mass="40", rgba=truck_rgba)
-
-    def pallet(self, T_W_pallet: np.ndarray):
-        """The JIS T11 pallet (frame: centre of the top surface) and the load on it."""
-        p, pm, s = self.cfg.pallet, self.s.pallet_model, self.s
-        body = ET.SubElement(self.world, "body", name="pallet", pos=_v(T_W_pallet[:3, 3]), quat=_v(_quat(T_W_pallet)))
-        ET.SubElement(body, "freejoint", name="pallet")
-        L, W, H, d, op = p.length_m, p.width_m, p.height_m, p.deck_thickness_m, p.fork_opening_m
-        parts = []  # (name, half size, pos)
-        n, bw = pm.top_boards, pm.top_board_width_m
-        for i in range(n):
-            x = -L / 2 + bw / 2 + i * (L - bw) / (n - 1)
-            parts.append((f"top_{i}", (bw / 2, W / 2, d / 2), (x, 0, -d / 2)))
-        sw = pm.stringer_width_m
-        for i, y in enumerate((-W / 2 + sw / 2, 0.0, W / 2 - sw / 2)):
-            parts.append((f"stringer_{i}", (L / 2, sw / 2, op / 2), (0, y, -d - op / 2)))
-        n, bw = pm.bottom_boards, pm.bottom_board_width_m
-        for i in range(n):
-            x = -L / 2 + bw / 2 + i * (L - bw) / (n - 1)
-            parts.append((f"bottom_{i}", (bw / 2, W / 2, d / 2), (x, 0, -H + d / 2)))
-        volumes = np.array([8 * np.prod(h) for _, h, _ in parts])
-        masses = p.mass_kg * volumes / volumes.sum()
-        wood = (s.contact.surface_friction, 0.005, 1e-4)
-        for (name, half, pos), m in zip(parts, masses):
-            self.geom(body, f"pallet_{name}", half, pos=pos, mass=_v(m), friction=wood, rgba=(0.75, 0.6, 0.4, 1))
-
-        load = s.load
-        if load.kind == "carton":
-            sx, sy, sz = load.carton.size_m
-            self.geom(body, "carton", (sx / 2, sy / 2, sz / 2), pos=(0, 0, sz / 2), mass=_v(load.carton.mass_kg),
-                      friction=wood, rgba=(0.8, 0.65, 0.45, 1))
-        elif load.kind == "cabbage_cage":
-            c = load.cage
-            sx, sy, sz = c.size_m
-            t = c.wall_thickness_m
-            walls = [
-                ("floor", (sx / 2, sy / 2, t / 2), (0, 0, t / 2)),
-                ("wall_xn", (t / 2, sy / 2, sz / 2), (-sx / 2 + t / 2, 0, sz / 2)),
-                ("wall_xp", (t / 2, sy / 2, sz / 2), (sx / 2 - t / 2, 0, sz / 2)),
-                ("wall_yn", (sx / 2 - t, t / 2, sz / 2), (0, -sy / 2 + t / 2, sz / 2)),
-                ("wall_yp", (sx / 2 - t, t / 2, sz / 2), (0, sy / 2 - t / 2, sz / 2)),
-            ]
-            areas = np.array([8 * np.prod(h) for _, h, _ in walls])
-            lf = (s.contact.load_friction, 0.005, 1e-4)
-            for (name, half, pos), m in zip(walls, c.mass_kg * areas / areas.sum()):
-                self.geom(body, f"cage_{name}", half, pos=pos, mass=_v(m), friction=lf, rgba=(0.6, 0.6, 0.65, 1))
-
-    def cabbages(self, T_W_pallet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Free ellipsoids stacked in the cage, layer on layer, every other layer shifted by
-        half a cell so that it sits in the hollows below; sizes and yaw seeded."""
-        c, s = self.s.load.cage, self.s
-        if s.load.kind != "cabbage_cage":
-            return np.zeros((0, 7)), np.zeros((0, 3))
-        sx, sy, sz = c.size_m
-        t = c.wall_thickness_m
-        base = np.asarray(c.cabbage_semi_axes_m)
-        grow = 1 + c.size_jitter
-        gap = 0.003
-        cell = 2 * base[:2].max() * grow + gap
-        # a shifted layer nests in the hollows of the one below: for balls of the largest
-        # radius R on a square grid of pitch `cell`, the centres are sqrt(4R^2 - cell^2/2) apart
-        R = base.max() * grow
-        dz = math.sqrt(max(4 * R**2 - cell**2 / 2, (2 * base[2] * grow) ** 2 / 4)) + gap
-        z0 = t + base[2] * grow + gap / 2
-        poses, axes = [], []
-        lf = (s.contact.load_friction, 0.005, 1e-4)
-        i = layer = 0
-        while i < c.cabbages:
-            shift = (layer % 2) * cell / 2
-            nx = max(int((sx - 2 * t - 2 * shift) // cell), 1)
-            ny = max(int((sy - 2 * t - 2 * shift) // cell), 1)
-            z = z0 + layer * dz
-            if z > sz + base[2]:
-                raise ConfigError(["sim.load.cage.cabbages: too many cabbages for the cage"])
-            for ix in range(nx):
-                for iy in range(ny):
-                    if i >= c.cabbages:
-                        break
-                    x = (ix - (nx - 1) / 2) * cell + self.rng.uniform(-gap / 2, gap / 2)
-                    y = (iy - (ny - 1) / 2) * cell + self.rng.uniform(-gap / 2, gap / 2)
-                    a = base * (1 + self.rng.uniform(-c.size_jitter, c.size_jitter, size=3))
-                    yaw = self.rng.uniform(-math.pi, math.pi)
-                    T = T_W_pallet @ se3.translation(x, y, z) @ se3.rot_z(yaw)
-                    q = _quat(T)
-                    body = ET.SubElement(self.world, "body", name=f"cabbage_{i}", pos=_v(T[:3, 3]), quat=_v(q))
-                    ET.SubElement(body, "freejoint", name=f"cabbage_{i}")
-                    self.geom(body, f"cabbage_{i}", a, kind="ellipsoid", mass=_v(c.cabbage_mass_kg), friction=lf,
-                              rgba=(0.55, 0.8, 0.35, 1))
-                    poses.append(np.concatenate([T[:3, 3], q]))
-                    axes.append(a)
-                    i += 1
-            layer += 1
-        return np.array(poses), np.array(axes)
-
-    def floor_surface(self) -> SurfaceLayout:
-        s, f = self.s.surface, self.s.floor
-        sign = -1.0 if s.direction == "up" else 1.0
-        pitch = sign * math.radians(f.angle_deg)
-        T_W_S = se3.from_rt(se3.rot_y(pitch)[:3, :3], (s.near_edge_x_m, 0.0, f.height_m))
-        centre = se3.transform_points(T_W_S, np.array([[f.length_m / 2, 0.0, -f.thickness_m / 2]]))[0]
-        self.geom(self.world, "surface", (f.length_m / 2, f.width_m / 2, f.thickness_m / 2), pos=centre,
-                  quat=_quat(T_W_S), priority="2", friction=(self.s.contact.surface_friction, 0.005, 1e-4),
-                  rgba=(0.55, 0.55, 0.6, 1))
-        return SurfaceLayout(kind="floor", direction=s.direction, pitch0=pitch, T_W_S0=T_W_S)
-
-    def bed_surface(self, landing_x: float, pallet_mass: float, pallet_com_P: np.ndarray) -> SurfaceLayout:
-        """The truck bed on a hinge below it, leaning with its loads; spring from :func:`bed_spring`."""
-        s, b = self.s.surface, self.s.bed
-        sign = -1.0 if s.direction == "up" else 1.0
-        q_loaded = sign * math.radians(b.angle_with_loads_deg)
-        q_pallet = sign * math.radians(b.angle_with_pallet_deg)
-        # up: the loads sit on the truck's side of the hinge and tip the near side down
-        hinge_x = landing_x - sign * b.hinge_offset_m
-        hinge = np.array([hinge_x, 0.0, b.height_m - b.hinge_depth_m])
-        hd = b.hinge_depth_m
-
-        def bed_x_of(x_W: float, q: float, z_bed: float) -> float:
-            return (x_W - hinge_x - math.sin(q) * z_bed) / math.cos(q)
-
-        near = bed_x_of(s.near_edge_x_m, q_loaded, hd)
-        land_loaded = bed_x_of(landing_x, q_loaded, hd)
-        land_pallet = bed_x_of(landing_x, q_pallet, hd)
-        body = ET.SubElement(self.world, "body", name="bed", pos=_v(hinge))
-        slab_c = np.array([near + b.width_m / 2, 0.0, hd - b.thickness_m / 2])
-        load_h = b.load_size_m[2]
-        load_cs = [np.array([land_loaded, y, hd + load_h / 2]) for y in b.load_y_m]
-        masses = np.array([b.mass_kg] + [b.load_mass_kg] * len(load_cs))
-        coms = np.vstack([slab_c] + load_cs)
-        cal_mass = b.calibration_mass_kg if b.calibration_mass_kg is not None else pallet_mass
-        pallet_com_bed = np.array([land_pallet, 0.0, hd + self.cfg.pallet.height_m]) + pallet_com_P
-        k, q_ref = bed_spring(q_loaded, q_pallet, masses, coms, cal_mass, pallet_com_bed)
-        ET.SubElement(body, "joint", name="bed", type="hinge", axis="0 1 0", stiffness=_v(k), springref=_v(q_ref),
-                      range=_v(-math.radians(b.range_deg), math.radians(b.range_deg)))
-        sf = (self.s.contact.surface_friction, 0.005, 1e-4)
-        self.geom(body, "surface", (b.width_m / 2, b.length_m / 2, b.thickness_m / 2), pos=slab_c, mass=_v(b.mass_kg),
-                  priority="2", friction=sf, rgba=(0.55, 0.55, 0.6, 1))
-        lx, ly, lz = b.load_size_m
-        for i, c in enumerate(load_cs):
-            self.geom(body, f"bed_load_{i}", (lx / 2, ly / 2, lz / 2), pos=c, mass=_v(b.load_mass_kg),
-                      priority="2", friction=sf, rgba=(0.7, 0.55, 0.4, 1))
-        T_bed_S = se3.translation(near, 0.0, hd)
-        T_W_S = se3.translation(*hinge) @ se3.rot_y(q_loaded) @ T_bed_S
-        return SurfaceLayout(kind="bed", direction=s.direction, pitch0=q_loaded, T_W_S0=T_W_S, bed_q0=q_loaded,
-                             bed_T_bed_S=T_bed_S, bed_hinge_W=hinge, stiffness=k, springref=q_ref)
-
-    def actuators(self):
-        s = self.s
-        g = self.kin.geometry
-        act = ET.SubElement(self.root, "actuator")
-        d = s.drive
-        ET.SubElement(act, "general", name="drive", joint="chassis_x", dyntype="filterexact",
-                      dynprm=_v(d.time_constant_s), gainprm=_v(d.kv_n_s_per_m), biastype="affine",
-                      biasprm=_v(0, 0, -d.kv_n_s_per_m), forcerange=_v(-d.max_force_n, d.max_force_n),
-                      ctrlrange=_v(-d.max_speed_m_s, d.max_speed_m_s))
-        r = s.reach
-        ET.SubElement(act, "general", name="reach", joint="reach", gainprm=_v(r.kp_n_per_m), biastype="affine",
-                      biasprm=_v(0, -r.kp_n_per_m, -r.kv_n_s_per_m), forcerange=_v(-r.max_force_n, r.max_force_n),
-                      ctrlrange=_v(g.reach_range))
-        li = s.lift
-        ET.SubElement(act, "general", name="lift", joint="lift", dyntype="filterexact", dynprm=_v(li.time_constant_s),
-                      gainprm=_v(li.kp_n_per_m), biastype="affine", biasprm=_v(0, -li.kp_n_per_m, -li.kv_n_s_per_m),
-                      forcerange=_v(-li.max_push_n, li.max_pull_n), ctrlrange=_v(g.fork_height_range))
-        ti = s.tilt
-        ET.SubElement(act, "general", name="tilt", joint="tilt", dyntype="filterexact", dynprm=_v(ti.time_constant_s),
-                      gainprm=_v(ti.kp_nm_per_rad), biastype="affine",
-                      biasprm=_v(0, -ti.kp_nm_per_rad, -ti.kv_nm_s_per_rad),
-                      forcerange=_v(-ti.max_torque_nm, ti.max_torque_nm), ctrlrange=_v(g.tilt_range))
-        eq = ET.SubElement(self.root, "equality")
-        ET.SubElement(eq, "joint", name="mast_coupling", joint1="inner_mast", joint2="lift",
-                      polycoef=_v(*mast_polycoef(self.kin, 0.0)), solref="0.005 1")
-        sen = ET.SubElement(self.root, "sensor")
-        for name in ("l", "r"):
-            ET.SubElement(sen, "touch", name=f"switch_{name}", site=f"switch_{name}")
-
-
-def mast_polycoef(kin: TruckKinematics, fork_height: float) -> tuple[float, float, float, float, float]:
-    """Equality coefficients ``q_inner = c0 + c1 * q_lift`` of the mast segment at ``fork_height``.
-
-    The inner-mast mapping is two straight segments (:class:`MastMapping`); an equality
-    constraint is a polynomial, so the environment switches the segment as the fork
-    crosses the breakpoint. Both segments agree at the breakpoint, so the switch is smooth.
-    """
-    m = kin.geometry.mast
-    if fork_height < m.breakpoint:
-        return (0.0, m.slopes[0], 0.0, 0.0, 0.0)
-    return ((m.slopes[0] - m.slopes[1]) * m.breakpoint, m.slopes[1], 0.0, 0.0, 0.0)
-
-
-def _pallet_mass_and_com(cfg: Config) -> tuple[float, np.ndarray]:
-    """Mass and centre of mass (pallet frame) of the pallet with its load, from the boxes the
-    builder writes; the cage's and the cabbages' heights are estimates (they only tilt the
-    lever arm of the bed calibration by ~h sin(4 deg), a few millimetres)."""
-    p, s = cfg.pallet, cfg.sim
-    masses = [p.mass_kg]
-    coms = [np.array([0.0, 0.0, -p.height_m / 2])]  # the decks are alike: about mid-height
-    if s.load.kind == "carton":
-        masses.append(s.load.carton.mass_kg)
-        coms.append(np.array([0.0, 0.0, s.load.carton.size_m[2] / 2]))
-    elif s.load.kind == "cabbage_cage":
-        c = s.load.cage
-        masses.append(c.mass_kg)
-        coms.append(np.array([0.0, 0.0, c.size_m[2] * 0.4]))
-        masses.append(c.cabbages * c.cabbage_mass_kg)
-        coms.append(np.array([0.0, 0.0, c.wall_thickness_m + max(c.cabbage_semi_axes_m) * 2]))
-    m = np.array(masses)
-    return float(m.sum()), (m[:, None] * np.array(coms)).sum(axis=0) / m.sum()
-
-
-def initial_fork_height(kin: TruckKinematics, surface: SurfaceLayout, chassis_x: float, reach: float, tilt: float,
-                        clearance: float, pallet_height: float) -> float:
-    """Fork height that puts the lowest corner of the carried pallet's bottom ``clearance``
-    above the surface (at the start)."""
-    p = kin.pallet
-    corners_P = np.array([[sx * p.length / 2, sy * p.width / 2, -pallet_height] for sx in (-1, 1) for sy in (-1, 1)])
-    h_ref = 1.0
-    T_W_P = se3.translation(chassis_x) @ kin.T_o_pallet(ForkState(reach=reach, fork_height=h_ref, tilt=tilt,
-                                                                  limit_switch=True))
-    c_W = se3.transform_points(T_W_P, corners_P)
-    gap = np.min(c_W[:, 2] - surface.height_at(c_W[:, 0]))
-    return float(h_ref + (clearance - gap))
-
 
 def build_scene(cfg: Config, seed: int = 0) -> Scene:
     """Compile the MuJoCo scene for ``cfg`` (``seed`` decides the cabbages' sizes and layout)."""
-    b = _Builder(cfg, seed)
+    b = MjcfBuilder(cfg, seed)
     s = cfg.sim
     b.header()
     ini = s.initial
@@ -515,7 +60,7 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
     # where the pallet's centre is at the start (it lands about there)
     T_probe = T_W_o0 @ kin.T_o_pallet(ForkState(reach=ini.reach_m, fork_height=1.0, tilt=tilt0, limit_switch=True))
     landing_x = float(T_probe[0, 3])
-    pallet_mass, pallet_com = _pallet_mass_and_com(cfg)
+    pallet_mass, pallet_com = pallet_mass_and_com(cfg)
     if s.surface.kind == "floor":
         surface = b.floor_surface()
     else:
@@ -540,8 +85,8 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
     if s.surface.kind == "bed":
         # the damper needs the compiled inertia: write it into the MJCF and compile again,
         # so that `xml` is exactly the model
-        damping = _bed_damping(model, surface, s.bed.damping_ratio)
-        b.root.find(".//joint[@name='bed']").set("damping", _v(damping))
+        damping = bed_damping(model, surface, s.bed.damping_ratio)
+        b.root.find(".//joint[@name='bed']").set("damping", mjcf_values(damping))
         xml = ET.tostring(b.root, encoding="unicode")
         model = mujoco.MjModel.from_xml_string(xml)
     layout = SceneLayout(
@@ -553,18 +98,6 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
         surface=surface,
         landing_x_W=landing_x,
         carried_mass=pallet_mass,
+        T_fork_pallet0=se3.invert(kin.T_o_fork(state0)) @ kin.T_o_pallet(state0),
     )
     return Scene(xml=xml, model=model, layout=layout, cfg=cfg, kin=kin)
-
-
-def _bed_damping(model: mujoco.MjModel, surface: SurfaceLayout, ratio: float) -> float:
-    """Damper (N m s/rad) for the given damping ratio, from the bed's inertia about its hinge
-    (bed and its loads, as compiled)."""
-    data = mujoco.MjData(model)
-    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "bed")
-    data.qpos[model.jnt_qposadr[jid]] = surface.bed_q0
-    mujoco.mj_forward(model, data)
-    M = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, M)
-    dof = model.jnt_dofadr[jid]
-    return 2.0 * ratio * math.sqrt(surface.stiffness * M[dof, dof])

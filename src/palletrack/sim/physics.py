@@ -6,14 +6,15 @@ All poses follow :mod:`palletrack.kinematics.se3` (``T_a_b`` maps points in b to
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from ..kinematics import ForkState, se3
-from .model import Scene, mast_polycoef
+from .layout import mast_polycoef
+from .model import Scene
+from .names import require_id
 
 __all__ = ["Physics", "ContactSummary", "SimulationDiverged"]
 
@@ -69,37 +70,30 @@ class Physics:
         self.dt = float(m.opt.timestep)
 
         def jid(name):
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            return require_id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
 
-        def bid(name):
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-
-        def sid(name):
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
-
-        def aid(name):
-            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
-
-        self._qadr = {n: int(m.jnt_qposadr[jid(n)]) for n in ("chassis_x", "reach", "inner_mast", "lift", "tilt")}
-        self._vadr = {n: int(m.jnt_dofadr[jid(n)]) for n in ("chassis_x", "reach", "inner_mast", "lift", "tilt")}
-        self.has_bed = jid("bed") >= 0
+        joints = ["chassis_x", "reach", "inner_mast", "lift", "tilt"]
+        self.has_bed = scene.layout.surface.kind == "bed"
         if self.has_bed:
-            self._qadr["bed"] = int(m.jnt_qposadr[jid("bed")])
-            self._vadr["bed"] = int(m.jnt_dofadr[jid("bed")])
+            joints.append("bed")
+        self._qadr = {n: int(m.jnt_qposadr[jid(n)]) for n in joints}
+        self._vadr = {n: int(m.jnt_dofadr[jid(n)]) for n in joints}
         self._pallet_qadr = int(m.jnt_qposadr[jid("pallet")])
         self._pallet_vadr = int(m.jnt_dofadr[jid("pallet")])
         ncab = len(scene.layout.cabbage_poses0)
         self._cabbage_qadr = [int(m.jnt_qposadr[jid(f"cabbage_{i}")]) for i in range(ncab)]
         self._cabbage_vadr = [int(m.jnt_dofadr[jid(f"cabbage_{i}")]) for i in range(ncab)]
-        self.body = {n: bid(n) for n in ("chassis", "reach", "inner_mast", "carriage", "fork", "pallet")}
-        if self.has_bed:
-            self.body["bed"] = bid("bed")
-        self.site = {n: sid(n) for n in ("rgbd", "fork", "switch_l", "switch_r")}
-        self.act = {n: aid(n) for n in ("drive", "reach", "lift", "tilt")}
-        self._eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "mast_coupling")
+        bodies = ["chassis", "reach", "inner_mast", "carriage", "fork", "pallet"] + (["bed"] if self.has_bed else [])
+        self.body = {n: require_id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in bodies}
+        self.site = {n: require_id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("rgbd", "fork", "switch_l", "switch_r")}
+        self.act = {n: require_id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("drive", "reach", "lift", "tilt")}
+        self._eq = require_id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "mast_coupling")
         self._switch_adr = [
-            int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in ("switch_l", "switch_r")
+            int(m.sensor_adr[require_id(m, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in ("switch_l", "switch_r")
         ]
+        # contacts are classified by geom name: the names they are told apart by must exist
+        for name in ("tine_l", "tine_r", "surface", "ground"):
+            require_id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
         gbody = m.geom_bodyid
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(m.ngeom)]
         self._is_tine = np.array([n.startswith("tine_") for n in names])

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control import ForkCommand, Phase
 from ..kinematics import ForkState
+from ..tracking import Frame
 
 __all__ = ["Segment", "ScriptedController"]
 
@@ -35,7 +36,7 @@ class ScriptedController:
         self.segments = list(segments)
         self._ends = np.cumsum([s.duration_s for s in self.segments])
 
-    def step(self, t: float, state: ForkState | None, cloud: np.ndarray | None) -> ForkCommand:
+    def step(self, t: float, state: ForkState | None, frame: Frame | None) -> ForkCommand:
         i = int(np.searchsorted(self._ends, t + 1e-9, side="right"))
         if i >= len(self.segments):
             return ForkCommand.hold(self.segments[-1].tilt_reference, Phase.DONE)
