@@ -57,15 +57,19 @@ def test_case2_no_control_halts_with_the_switch_on():
     assert log.final_truth.tip_clearance < -0.9  # the tines are still in the pallet
 
 
+def simulate_cli(out, scenario, *sets):
+    """``palletrack simulate SCENARIO --set ...`` in a subprocess; its output and results.json."""
+    argv = [sys.executable, "-m", "palletrack.cli", "simulate", scenario, "--out", str(out), "--no-progress"]
+    for s in sets:
+        argv += ["--set", s]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return proc, json.loads((out / "results.json").read_text())
+
+
 def test_simulate_cli_writes_record_config_and_plot(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, "-m", "palletrack.cli", "simulate", "paper-sim-2", "--out", str(out), "--no-progress",
-         "--set", "controller.stall_timeout_s=2.0"],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr
-    records = json.loads((out / "results.json").read_text())
+    proc, records = simulate_cli(out, "paper-sim-2", "controller.stall_timeout_s=2.0")
     assert [r["scenario"] for r in records] == ["paper-sim-2"]
     assert records[0]["outcome"] == "halted"
     # which camera backend ran is on the record, and why if it fell back to ray casting
@@ -97,6 +101,9 @@ def test_paper_outcomes(name, outcome):
     assert rec.outcome == outcome, (rec.halt_reason, rec.drag_mm)
     final = r.log.final_truth
     if outcome == "completed":
+        # the tips really are out, by about the controller's clear_margin_m (0.1 m) plus the
+        # drive's run-out after DONE (measured 0.13-0.14 m)
+        assert 0.05 < rec.final_tip_clearance_m < 0.2
         assert abs(rec.final_estimated_relative_tilt_deg) < 0.25
         assert abs(rec.final_true_relative_tilt_deg) < 0.25
         # the fork ends parallel to the surface, whichever way it slopes
@@ -105,3 +112,16 @@ def test_paper_outcomes(name, outcome):
         # the switch opened while the tips still carried the load, and it withdrew anyway
         assert r.log.withdraw_start_s is not None
         assert rec.drag_mm > 50.0
+
+
+def test_odometry_over_reporting_by_half_is_not_completed(tmp_path):
+    """Issue 8: with odometry reporting 1.5x the travel, today's controller says DONE with the
+    tines about 0.26 m inside the pallet: the physics must call that unsafe."""
+    _, (rec,) = simulate_cli(tmp_path / "run", "paper-truck-1", "sim.sensors.odometry_slip_fraction=-0.5")
+    assert rec["outcome"] != "completed"
+    assert rec["final_tip_clearance_m"] < 0.0  # the tines are still in the pallet
+    # the truck reversed 1.16 m by its odometry, two thirds of that in truth
+    assert rec["truck_travel_m"] == pytest.approx(1.16 / 1.5, abs=0.05)
+    if rec["final_phase"] == "done":
+        assert rec["outcome"] == "unsafe"
+        assert "inside the pallet" in rec["outcome_reason"]

@@ -59,12 +59,27 @@ def test_truck_travel_is_measured_from_where_the_withdrawal_started():
 
 
 @pytest.mark.parametrize(
-    "phase, drag, expected",
-    [("done", 0.001, "completed"), ("done", DRAG_LIMIT_M + 1e-4, "dragged"), ("halted", 0.0, "halted"),
-     ("halted", 0.02, "dragged"), ("lowering", 0.0, "halted")],
+    "end, phase, drag, tips, expected, why",
+    [
+        ("done", "done", 0.001, 0.12, "completed", None),
+        ("done", "done", None, 0.12, "completed", None),
+        # the controller's claim is not enough: the tines are still 0.26 m in
+        ("done", "done", 0.0, -0.26, "unsafe", "tines still 260 mm inside the pallet"),
+        ("done", "done", 0.0, 0.0, "unsafe", "tines still 0 mm inside"),
+        ("done", "done", DRAG_LIMIT_M + 1e-4, 0.12, "dragged", "moved 5.1 mm on the surface"),
+        # the paper's Case 4: the pallet dragged along with the tines still in it
+        ("done", "done", 0.183, -0.047, "dragged", "moved 183.0 mm"),
+        ("halted", "halted", 0.02, -0.5, "dragged", "moved 20.0 mm"),
+        ("halted", "halted", None, -1.06, "halted", "wedged"),
+        # the run's time limit is not a halt
+        ("timeout", "lowering", None, -1.06, "timeout", "time limit was reached in phase lowering"),
+        ("timeout", "withdrawing", 0.03, -0.4, "dragged", "moved 30.0 mm"),
+    ],
 )
-def test_classify(phase, drag, expected):
-    assert classify(phase, drag) == expected
+def test_classify_decides_from_the_truth(end, phase, drag, tips, expected, why):
+    outcome, reason = classify(end, phase, drag, tips, halt_reason="the pallet is wedged" if end == "halted" else None)
+    assert outcome == expected
+    assert (reason is None) if why is None else (why in reason)
 
 
 def test_record_json_has_the_stable_keys_and_no_nan():
@@ -72,15 +87,20 @@ def test_record_json_has_the_stable_keys_and_no_nan():
                     drag_mm=0.3, final_fork_tilt_deg=-4.0, final_true_relative_tilt_deg=0.1,
                     final_estimated_relative_tilt_deg=0.12, tilt_error_rms_deg=0.02, tracking_rate_hz=10.0,
                     unload_time_s=20.0, seed=1, surface_final_deg=float("nan"), events=[(1.0, "lowering")],
-                    camera_backend="raycast", camera_fallback_reason="no OpenGL context (MUJOCO_GL=egl): ...")
+                    camera_backend="raycast", camera_fallback_reason="no OpenGL context (MUJOCO_GL=egl): ...",
+                    final_tip_clearance_m=0.13, truck_travel_m=1.19)
     d = json.loads(json.dumps(rec.to_json(), allow_nan=False))
     for key in ["scenario", "controller", "outcome", "halt_reason", "drag_mm", "final_fork_tilt_deg",
                 "final_true_relative_tilt_deg", "final_estimated_relative_tilt_deg", "tilt_error_rms_deg",
-                "tracking_rate_hz", "unload_time_s", "seed", "camera_backend", "camera_fallback_reason"]:
+                "tracking_rate_hz", "unload_time_s", "seed", "camera_backend", "camera_fallback_reason",
+                "final_tip_clearance_m", "truck_travel_m", "outcome_reason"]:
         assert key in d
     assert d["surface_final_deg"] is None
     assert d["events"] == [{"t": 1.0, "event": "lowering"}]
     table = results_table([rec])
     assert "paper-sim-1" in table and "completed" in table
     assert "camera: ray casting instead of the depth renderer:" in table
+    unsafe = RunRecord(**{**rec.__dict__, "scenario": "paper-truck-1", "outcome": "unsafe",
+                          "outcome_reason": "the controller reported done with the tines still 262 mm inside"})
+    assert "paper-truck-1 (proposed) unsafe: the controller reported done" in results_table([rec, unsafe])
     assert "no OpenGL context" in table

@@ -36,36 +36,51 @@ def test_a_missing_mujoco_name_fails_with_the_name(scene):
         Physics(broken)
 
 
-def _no_gl(*args, **kwargs):
-    raise RuntimeError("Cannot initialize a EGL device display.")
+@pytest.fixture
+def no_gl(monkeypatch):
+    """No GL context can be made (the camera's memory of a failure is restored afterwards)."""
+    import palletrack.sim.camera as camera_module
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("Cannot initialize a EGL device display.")
+
+    monkeypatch.setattr(camera_module, "_gl_failure", None)
+    monkeypatch.setattr(mujoco, "Renderer", fail)
 
 
-def test_camera_fallback_to_ray_casting_says_why(scene, monkeypatch):
+def test_camera_fallback_to_ray_casting_says_why(scene, no_gl):
     ph = Physics(scene)
     intr = _intrinsics(scene)
-    monkeypatch.setattr(mujoco, "Renderer", _no_gl)
     cam = DepthCamera(ph.model, ph.data, intr, backend="auto")
     assert cam.backend == "raycast"
     assert "no OpenGL context" in cam.fallback_reason and "Cannot initialize a EGL device" in cam.fallback_reason
     with pytest.raises(RuntimeError, match="depth renderer unavailable.*EGL device"):
         DepthCamera(ph.model, ph.data, intr, backend="renderer")
     cam.close()
+    # the platform cannot change within the process: the next camera does not try again
+    # (a second failed GLFW start aborts the process), and says the same
+    calls = []
+    mujoco.Renderer = lambda *a, **k: calls.append(a)
+    cam2 = DepthCamera(ph.model, ph.data, intr, backend="auto")
+    assert calls == [] and cam2.fallback_reason == cam.fallback_reason
 
 
 def test_a_renderer_bug_is_not_taken_for_missing_gl(scene, monkeypatch):
+    import palletrack.sim.camera as camera_module
+
     def too_big(*args, **kwargs):
         raise ValueError("Image width 9999 > framebuffer width 640")
 
     ph = Physics(scene)
+    monkeypatch.setattr(camera_module, "_gl_failure", None)
     monkeypatch.setattr(mujoco, "Renderer", too_big)
     with pytest.raises(ValueError, match="framebuffer"):
         DepthCamera(ph.model, ph.data, _intrinsics(scene), backend="auto")
 
 
-def test_episode_log_carries_the_camera_backend(monkeypatch):
+def test_episode_log_carries_the_camera_backend(no_gl):
     from palletrack.sim import ScriptedController, Segment, run_episode
 
-    monkeypatch.setattr(mujoco, "Renderer", _no_gl)
     env = UnloadEnv(load_config(), "flat-carton", overrides=["camera.rate_hz=10"])
     log = run_episode(env, ScriptedController([Segment(0.1)]), tail_s=0.0)
     env.close()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["DRAG_LIMIT_M", "RunRecord", "classify"]
+__all__ = ["DRAG_LIMIT_M", "OUTCOMES", "RunRecord", "classify"]
 
 #: The pallet moved more than this on the surface during withdrawal: it was dragged.
 DRAG_LIMIT_M = 0.005
@@ -17,8 +17,8 @@ class RunRecord:
 
     scenario: str
     controller: str  # "proposed" | "none"
-    outcome: str  # "completed" | "halted" | "dragged"
-    halt_reason: str | None
+    outcome: str  # one of OUTCOMES, decided by classify() from the truth
+    halt_reason: str | None  # the controller's own, when it halted
     drag_mm: float
     final_fork_tilt_deg: float
     final_true_relative_tilt_deg: float
@@ -34,6 +34,9 @@ class RunRecord:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     events: list[tuple[float, str]] = field(default_factory=list)
+    outcome_reason: str | None = None  # why the outcome is not "completed"
+    final_tip_clearance_m: float | None = None  # true: > 0 when the tips are out of the pallet
+    truck_travel_m: float = 0.0  # true chassis travel during withdrawal
     camera_backend: str | None = None  # "renderer" | "raycast"
     camera_fallback_reason: str | None = None  # why "auto" ray cast instead of rendering
 
@@ -46,10 +49,41 @@ class RunRecord:
         return d
 
 
-def classify(final_phase: str, drag_m: float) -> str:
-    """The run's outcome from the controller's final phase and the withdrawal drag."""
-    if drag_m > DRAG_LIMIT_M:
-        return "dragged"
+OUTCOMES = ("completed", "halted", "dragged", "timeout", "unsafe")
+
+
+def classify(
+    end_reason: str,
+    final_phase: str,
+    drag_m: float | None,
+    final_tip_clearance_m: float,
+    halt_reason: str | None = None,
+) -> tuple[str, str | None]:
+    """The run's outcome and why, decided from the simulator's truth, not the controller's claim.
+
+    - ``dragged``: the pallet moved more than :data:`DRAG_LIMIT_M` on the surface during
+      withdrawal (``drag_m``; None: there was no withdrawal), whatever the controller said
+      (a dragged pallet often still has the tines in it: the paper's Case 4);
+    - ``unsafe``: the controller said DONE with the tines still in the pallet (true tip
+      clearance <= 0 at the end of the run);
+    - ``timeout``: the run hit its time limit (``end_reason == "timeout"``) before the
+      controller finished or halted;
+    - ``halted``: the controller stopped itself (``halt_reason`` says why);
+    - ``completed``: DONE, the true tips out of the pallet, drag within the limit.
+    """
+    drag = drag_m or 0.0
+    if drag > DRAG_LIMIT_M:
+        return "dragged", (
+            f"the pallet moved {drag * 1000:.1f} mm on the surface during withdrawal "
+            f"(limit {DRAG_LIMIT_M * 1000:g} mm)"
+        )
+    if final_phase == "done" and final_tip_clearance_m <= 0.0:
+        return "unsafe", (
+            f"the controller reported done with the tines still {max(0.0, -final_tip_clearance_m) * 1000:.0f} mm "
+            "inside the pallet (true tip clearance)"
+        )
+    if end_reason == "timeout":
+        return "timeout", f"the run's time limit was reached in phase {final_phase}"
     if final_phase == "done":
-        return "completed"
-    return "halted"
+        return "completed", None
+    return "halted", halt_reason

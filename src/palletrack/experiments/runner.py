@@ -83,12 +83,9 @@ def summarize(
     log: EpisodeLog, est: EstimateLog, kind: str, name: str, wall: float, events: Sequence[tuple[float, str]] = ()
 ) -> RunRecord:
     """The run's record from its log (truth, commands) and the controller's estimates."""
-    if log.end_reason == "timeout":
-        halt_reason = f"scenario time limit reached in phase {log.final_phase}"
-    else:
-        halt_reason = log.halt_reason
+    f = log.final_truth
     drag = log.drag_m if log.drag_m is not None else 0.0
-    outcome = classify(log.final_phase, drag)
+    outcome, why = classify(log.end_reason, log.final_phase, log.drag_m, f.tip_clearance, log.halt_reason)
     ok = est.ok
     err = (est.relative_tilt - log.truth["relative_tilt"])[ok]
     updated = np.isfinite(est.valid)
@@ -98,12 +95,11 @@ def summarize(
     est_final = est.relative_tilt[ok][-1] * DEG if np.any(ok) else None
     lat = est.elapsed_s[np.isfinite(est.elapsed_s)]
     t_done = log.done_time_s
-    f = log.final_truth
     return RunRecord(
         scenario=name,
         controller=kind,
         outcome=outcome,
-        halt_reason=halt_reason,
+        halt_reason=log.halt_reason,
         drag_mm=round(drag * 1000.0, 2),
         final_fork_tilt_deg=round(float(f.tilt * DEG), 3),
         final_true_relative_tilt_deg=round(float(f.relative_tilt * DEG), 3),
@@ -119,6 +115,9 @@ def summarize(
         sim_time_s=round(float(log.t[-1] - log.t[0]), 2),
         wall_time_s=round(wall, 2),
         events=list(events),
+        outcome_reason=why,
+        final_tip_clearance_m=round(float(f.tip_clearance), 4),
+        truck_travel_m=round(log.truck_travel_m, 4),
         camera_backend=log.camera_backend,
         camera_fallback_reason=log.camera_fallback_reason,
     )

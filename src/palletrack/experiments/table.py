@@ -25,10 +25,10 @@ def results_table(records: list[RunRecord]) -> str:
             f"{_f(r.final_estimated_relative_tilt_deg, '8.2f')} {_f(r.tilt_error_rms_deg, '8.3f')} "
             f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.tracker_latency_median_ms, '6.1f')} {_f(r.unload_time_s, '8.1f')}"
         )
-        if r.halt_reason:
-            reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.halt_reason}")
+        if r.outcome_reason:
+            reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.outcome_reason}")
     if reasons:
-        lines += ["", "halt reasons:"] + reasons
+        lines += ["", "why not completed:"] + reasons
     fallbacks = sorted({r.camera_fallback_reason for r in records if r.camera_fallback_reason})
     if fallbacks:
         lines += ["", "camera: ray casting instead of the depth renderer:"] + [f"  {why}" for why in fallbacks]

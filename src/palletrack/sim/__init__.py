@@ -1,7 +1,8 @@
 """MuJoCo dynamics simulator of the unloading scene (a thin adapter around the pure core).
 
 Importing this package selects headless EGL rendering (``MUJOCO_GL=egl``) unless the
-environment already says otherwise; without GL the camera falls back to ray casting.
+environment already says otherwise or MuJoCo was imported before (:mod:`.gl`); without GL
+the camera falls back to ray casting and says why.
 
 Entry points::
 
@@ -13,10 +14,7 @@ Entry points::
     log.drag_m, log.truth["relative_tilt"], log.state_tilt, ...
 """
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
+from . import gl  # noqa: F401  (first: it picks MUJOCO_GL before mujoco is imported)
 from .camera import DepthCamera  # noqa: E402
 from .env import Observation, UnloadEnv, make_env  # noqa: E402
 from .episode import Controller, EpisodeLog, NullRecorder, Recorder, run_episode  # noqa: E402

@@ -16,13 +16,13 @@ backrest are hidden from the camera.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
 
 from ..kinematics import CameraIntrinsics
+from .gl import platform_note
 from .mjcf import GROUP_SCENE, GROUP_TINES
 from .names import require_id
 
@@ -38,13 +38,22 @@ _GEOMGROUP[[GROUP_SCENE, GROUP_TINES]] = 1
 _NO_GL = (RuntimeError, ImportError, mujoco.FatalError)
 
 
+#: Why the first attempt in this process to make a GL context failed (None: not failed).
+#: MuJoCo fixes its GL platform at import, so a later attempt cannot succeed, and a second
+#: failed GLFW initialization aborts the process (libc++abi: recursive initialization).
+_gl_failure: str | None = None
+
+
 def _open_renderer(model: mujoco.MjModel, width: int, height: int) -> tuple[mujoco.Renderer | None, str | None]:
     """A depth renderer and None, or None and why no GL context could be made."""
+    global _gl_failure
+    if _gl_failure is not None:
+        return None, _gl_failure
     try:
         return mujoco.Renderer(model, height=height, width=width), None
     except _NO_GL as exc:
-        gl = os.environ.get("MUJOCO_GL", "<unset>")
-        return None, f"no OpenGL context (MUJOCO_GL={gl}): {type(exc).__name__}: {exc}"
+        _gl_failure = f"no OpenGL context ({platform_note()}): {type(exc).__name__}: {exc}"
+        return None, _gl_failure
 
 
 def available_backend(model: mujoco.MjModel, width: int, height: int) -> tuple[str, str | None]:
