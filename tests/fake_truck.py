@@ -17,7 +17,10 @@ contact: its pitch relative to the fork moves from 0 towards ``surface_pitch - t
 
 The tilt follows its reference through a first-order lag with a dead band, like imprecise
 hydraulics; odometry integrates the drive command. The fake tracker reports the world's
-truth (``relative_tilt``, ``height_offset``) with seeded noise.
+truth (``relative_tilt``, ``height_offset``, the pallet's pose in o) with seeded noise.
+The chassis travel ``chassis`` is the truth; the odometry the truck reports can be scaled
+(``odometry_scale``) or frozen (``odometry_frozen``). While the fork backs out with the
+pallet still bearing on it, the pallet moves with the chassis (``dragged``).
 """
 
 from __future__ import annotations
@@ -27,8 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from palletrack.kinematics import ForkState
-from palletrack.tracking import TrackingEstimate
+from palletrack.kinematics import ForkState, se3
+from palletrack.tracking import Frame, TrackingEstimate
+
+PALLET_X = 1.2  # m: the pallet's centre ahead of the chassis origin at the start
 
 
 @dataclass
@@ -43,9 +48,14 @@ class FakeWorld:
     tilt_deadband: float = math.radians(0.05)
     roll: float = 0.0
     eps: float = 1e-3  # contact tolerance (m)
+    odometry_scale: float = 1.0
+    odometry_frozen: bool = False
+    stuck_to_fork: bool = False  # the pallet follows the fork whatever the contact says
     h: float = field(init=False)
     tilt: float = field(init=False)
-    odometry: float = field(init=False, default=0.0)
+    chassis: float = field(init=False, default=0.0)  # true chassis travel (m, forward +)
+    odometry: float = field(init=False, default=0.0)  # what the truck reports
+    pallet_x: float = field(init=False, default=0.0)  # pallet travel on the surface (m)
     dragged: float = field(init=False, default=0.0)  # distance backed out while in contact
 
     def __post_init__(self):
@@ -55,7 +65,7 @@ class FakeWorld:
     # --- geometry --------------------------------------------------------------------
     @property
     def delta(self) -> float:
-        return self.h_touch - self.h - self.odometry * math.tan(self.surface_pitch)
+        return self.h_touch - self.h - self.chassis * math.tan(self.surface_pitch)
 
     @property
     def target(self) -> float:
@@ -116,9 +126,16 @@ class FakeWorld:
         err = cmd.tilt_reference - self.tilt
         if abs(err) > self.tilt_deadband:
             self.tilt += err * (1.0 - math.exp(-dt / self.tilt_tau))
-        if cmd.drive_velocity < 0 and (self.limit_switch or self.tip_bears):
+        if cmd.drive_velocity < 0 and (self.limit_switch or self.tip_bears or self.stuck_to_fork):
             self.dragged += -cmd.drive_velocity * dt
-        self.odometry += cmd.drive_velocity * dt
+            self.pallet_x += cmd.drive_velocity * dt
+        self.chassis += cmd.drive_velocity * dt
+        if not self.odometry_frozen:
+            self.odometry += cmd.drive_velocity * dt * self.odometry_scale
+
+    def T_o_pallet(self) -> np.ndarray:
+        """The pallet's true pose in o (the chassis frame moves with the chassis)."""
+        return se3.translation(PALLET_X + self.pallet_x - self.chassis, 0.0, self.h)
 
 
 class FakeTracker:
@@ -131,6 +148,7 @@ class FakeTracker:
         self.update_calls = 0
         self.override: list[TrackingEstimate] = []  # queued estimates to return instead
         self.fail_start: str | None = None
+        self.priors: list = []
 
     def start(self, points_C, state):
         self.start_calls += 1
@@ -138,11 +156,14 @@ class FakeTracker:
             raise ValueError(self.fail_start)
         self.started = True
 
-    def update(self, points_C, state) -> TrackingEstimate:
+    def update(self, points_C, state, *, prior_T_o_pallet=None) -> TrackingEstimate:
         self.update_calls += 1
+        self.priors.append(prior_T_o_pallet)
         if self.override:
             return self.override.pop(0)
         w = self.world
+        T = w.T_o_pallet()
+        T[0, 3] += self.rng.normal(0.0, 0.0005)
         return TrackingEstimate(
             valid=True,
             relative_tilt=w.relative_tilt + self.rng.normal(0.0, self.noise),
@@ -151,6 +172,7 @@ class FakeTracker:
             relative_roll=w.roll,
             converged=True,
             fitness=1.0,
+            T_o_pallet=T,
         )
 
 
@@ -162,17 +184,35 @@ class Run:
     times: list
 
 
+class Camera:
+    """Distinct fake frames (a frozen camera would repeat one), stamped as asked."""
+
+    def __init__(self):
+        self.seq = 0
+
+    def __call__(self, stamp: float) -> Frame:
+        self.seq += 1
+        return Frame(np.array([[0.0, 0.0, float(self.seq)]]), stamp=stamp, seq=self.seq)
+
+
 def run(controller, world: FakeWorld, t_end: float = 60.0, dt: float = 0.02, camera_every: int = 10,
-        drop_state_after: float | None = None, drop_camera_after: float | None = None) -> Run:
-    """Drive ``controller`` against ``world`` at 50 Hz with a camera at 50/``camera_every`` Hz."""
+        drop_state_after: float | None = None, drop_camera_after: float | None = None,
+        frame_delay: float = 0.0, tail: float = 0.0, on_step=None) -> Run:
+    """Drive ``controller`` against ``world`` at 50 Hz with a camera at 50/``camera_every`` Hz
+    (each frame stamped ``frame_delay`` before the step that delivers it). After DONE or
+    HALTED the loop goes on for ``tail`` s, so that the commands after the end are recorded.
+    ``on_step(t, world)`` runs before each step (to inject faults)."""
     out = Run([], [], [], [])
-    cloud = np.zeros((1, 3))
+    camera = Camera()
     t = 0.0
+    t_stop = None
     for k in range(int(t_end / dt)):
+        if on_step is not None:
+            on_step(t, world)
         state = world.state(stamp=t)
         if drop_state_after is not None and t > drop_state_after:
             state = None
-        frame = cloud if k % camera_every == 0 else None
+        frame = camera(t - frame_delay) if k % camera_every == 0 and k * dt >= frame_delay else None
         if drop_camera_after is not None and t > drop_camera_after:
             frame = None
         cmd = controller.step(t, state, frame)
@@ -181,7 +221,9 @@ def run(controller, world: FakeWorld, t_end: float = 60.0, dt: float = 0.02, cam
         out.states.append(world.state())
         out.times.append(t)
         if cmd.phase.value in ("done", "halted"):
-            break
+            t_stop = t if t_stop is None else t_stop
+            if t - t_stop >= tail - 1e-9:
+                break
         world.advance(cmd, dt)
         t += dt
     return out

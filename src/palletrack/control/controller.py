@@ -1,8 +1,12 @@
-"""The unloading controller of the paper, with safe stops (pure core).
+"""The unloading controller of the paper, guarded in every phase (pure core).
 
-One object drives the simulator and a real truck alike: it sees only what a truck reports
-(:class:`ForkState`) and what the camera gives (an organized or flat cloud in frame C), and
-it returns a :class:`ForkCommand` every step.
+One object drives the simulator and a real truck alike: each step it gets the time on its
+own monotonic clock, the newest truck state (:class:`ForkState`, or None) and the newest
+camera frame (:class:`~palletrack.tracking.Frame`, or None), and returns a
+:class:`ForkCommand`. It never waits for ICP: frames go to a
+:class:`~palletrack.control.tracking_runner.TrackingRunner` with the fork state at the
+frame's stamp (:class:`~palletrack.control.history.StateHistory`), and finished estimates
+are used on later steps, each with its age known.
 
 Phases::
 
@@ -10,106 +14,41 @@ Phases::
                  \\______________________________________________/
                                any of them -> HALTED(reason)
 
-- LOWERING: lower at constant speed; on every new camera frame update the tracker; when
-  ``|relative_tilt| > threshold`` set ``tilt_reference = measured tilt + relative_tilt``
-  (the paper's rule for imprecise hydraulics). Optionally hold the lift while the tilt
-  moves (the staircase of the paper's real-truck plot).
-- When the limit switch turns off, keep lowering ``release_extra_descent_m`` for clearance,
-  then withdraw only once ``aligned_frames`` consecutive frames taken after that, with the
-  fork standing still, say ``|relative_tilt|`` is below the threshold; until then keep
-  re-aiming the tilt (ALIGNING: the paper's down-slope cases align after the switch).
-- WITHDRAWING: the target is the line through the heel at that moment with the fork's
-  current tilt; the truck reverses at constant speed; odometry gives the withdrawn length;
-  a P controller (plus feed-forward) on height keeps the tines on the line. DONE once the
-  tips are past the pallet's near face by ``clear_margin_m``.
-- HALTED: zero lift and drive velocity, tilt held, and a reason. Never leaves HALTED.
+- LOWERING: lower at constant speed; on every new estimate, when ``|relative_tilt| >
+  threshold`` set ``tilt_reference = tilt at the frame + relative_tilt`` (the paper's rule
+  for imprecise hydraulics). Optionally hold the lift while the tilt moves.
+- When the (debounced) limit switch turns off, keep lowering ``release_extra_descent`` for
+  clearance, then withdraw only once ``aligned_frames`` consecutive estimates, from frames
+  taken after that with the fork standing still, say ``|relative_tilt|`` is below the
+  threshold (ALIGNING; bounded by ``align_timeout``).
+- WITHDRAWING: along the fork's line, bounded and watched (:mod:`.withdrawal`).
+- HALTED: zero lift and drive, tilt held, a reason. Never leaves HALTED.
 
-The baseline :class:`NoTiltControl` (the paper's Cases 2 and 4) never moves the tilt: it
-lowers until the switch turns off and withdraws along its fixed tilt line.
+The baseline :class:`NoTiltControl` (the paper's Cases 2 and 4) never moves the tilt and
+needs no tracking (it logs estimates when it has a tracker).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..kinematics import ForkState, TruckKinematics
 from ..tracking.estimate import TrackingEstimate
+from ..tracking.frame import Frame
 from .command import ForkCommand, Phase
+from .history import StateHistory
+from .inputs import InputGate, SwitchDebouncer, malformed_frame
+from .params import ControllerParams
+from .tracking_runner import ScheduledRunner, TrackerLike, TrackingJob, TrackingResult, TrackingRunner
+from .withdrawal import WithdrawalMonitor
 
-__all__ = [
-    "ControllerParams",
-    "TrackerLike",
-    "StepInfo",
-    "UnloadController",
-    "NoTiltControl",
-    "make_controller",
-]
-
+__all__ = ["StepInfo", "UnloadController", "NoTiltControl", "make_controller"]
 
 _TILT_SLACK = math.radians(1.0)  # a tilt sensor may read a little past the mechanical stops
-
-
-class TrackerLike(Protocol):
-    """What the controller needs of a tracker (``palletrack.tracking.PalletTracker``)."""
-
-    def start(self, points_C: np.ndarray, state: ForkState) -> None: ...
-
-    def update(self, points_C: np.ndarray, state: ForkState) -> TrackingEstimate: ...
-
-
-@dataclass(frozen=True)
-class ControllerParams:
-    """Controller settings in SI units and radians (see ``controller:`` in the config)."""
-
-    tilt_threshold: float = math.radians(0.25)
-    lower_speed: float = 0.05
-    withdraw_speed: float = 0.10
-    withdraw_kp: float = 2.0
-    clear_margin: float = 0.10
-    release_extra_descent: float = 0.015
-    max_descent: float = 0.40
-    stall_timeout: float = 3.0
-    stall_min_motion: float = 0.003
-    alternate_tilt_and_height: bool = False
-    tilt_settle: float = math.radians(0.1)
-    aligned_frames: int = 2
-    max_invalid_frames: int = 5
-    stale_timeout: float = 0.5
-    camera_timeout: float = 1.0
-    max_roll: float = math.radians(2.0)
-    witness_height: float = 0.03
-    witness_release: float = 0.003
-    witness_timeout: float = 1.5
-    timeout: float = 120.0
-
-    @classmethod
-    def from_config(cls, c) -> "ControllerParams":
-        return cls(
-            tilt_threshold=c.tilt_threshold,
-            lower_speed=c.lower_speed_m_s,
-            withdraw_speed=c.withdraw_speed_m_s,
-            withdraw_kp=c.withdraw_kp,
-            clear_margin=c.clear_margin_m,
-            release_extra_descent=c.release_extra_descent_m,
-            max_descent=c.max_descent_m,
-            stall_timeout=c.stall_timeout_s,
-            stall_min_motion=c.stall_min_motion_m,
-            alternate_tilt_and_height=c.alternate_tilt_and_height,
-            tilt_settle=c.tilt_settle,
-            aligned_frames=c.aligned_frames_required,
-            max_invalid_frames=c.max_invalid_frames,
-            stale_timeout=c.stale_timeout_s,
-            camera_timeout=c.camera_timeout_s,
-            max_roll=c.max_roll,
-            witness_height=c.witness_height_m,
-            witness_release=c.witness_release_m,
-            witness_timeout=c.witness_timeout_s,
-            timeout=c.timeout_s,
-        )
+_ACTIVE = (Phase.LOWERING, Phase.ALIGNING, Phase.WITHDRAWING)
 
 
 @dataclass
@@ -118,52 +57,70 @@ class StepInfo:
 
     t: float
     phase: Phase
-    estimate: TrackingEstimate | None = None  # a new estimate made this step, if any
+    estimates: list[TrackingEstimate] = field(default_factory=list)  # results that arrived this step
+    estimate_stamps: list[float] = field(default_factory=list)  # their frames' stamps
     tilt_reference: float = float("nan")
     line_height_error: float = float("nan")  # withdrawal: target height - measured (m)
     withdrawn: float = 0.0  # withdrawal: odometry travel since it started (m)
     event: str | None = None
 
+    @property
+    def estimate(self) -> TrackingEstimate | None:
+        """The newest estimate that arrived this step, if any."""
+        return self.estimates[-1] if self.estimates else None
+
 
 @dataclass
 class _Memory:
     t0: float | None = None
-    last_state: ForkState | None = None
-    last_state_t: float = -math.inf
-    last_cloud_t: float = -math.inf
+    now: float | None = None
+    last_state: ForkState | None = None  # newest accepted, switch debounced
+    last_frame_rx: float = -math.inf  # receive time of the newest accepted frame
+    last_rejection: str | None = None
+    rejections: dict[str, int] = field(default_factory=dict)
     start_height: float | None = None
     tilt_reference: float | None = None
     invalid_frames: int = 0
-    estimate: TrackingEstimate | None = None  # last valid estimate
-    estimate_t: float = -math.inf
+    estimate: TrackingEstimate | None = None  # newest valid estimate
+    estimate_stamp: float = -math.inf  # its frame's stamp
+    estimate_state: ForkState | None = None  # the fork state at that frame
+    start_submitted: bool = False
     tracking: bool = False
     release_height: float | None = None
     align_since: float | None = None
     aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
-    line: tuple[float, float, float] | None = None  # (odometry, height, tilt) at withdrawal start
+    withdrawal: WithdrawalMonitor | None = None
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
 class UnloadController:
-    """The paper's unloading controller. ``step(t, state, cloud_or_None) -> ForkCommand``.
+    """The paper's unloading controller. ``step(now, state, frame) -> ForkCommand``.
 
-    ``state`` may be ``None`` on steps without a new truck state; the controller then uses
-    the last one until it is older than ``stale_timeout`` (judged by ``state.stamp`` when the
-    truck gives one, else by the ``t`` of the step that delivered it), and halts after that.
+    ``runner``: where tracking runs; default a :class:`ScheduledRunner` with the measured
+    compute time as latency (a truck uses a ``ThreadedRunner``).
     """
 
     adjusts_tilt = True
     needs_tracking = True
     name = "proposed"
 
-    def __init__(self, params: ControllerParams, kinematics: TruckKinematics, tracker: TrackerLike | None):
-        if self.needs_tracking and tracker is None:
+    def __init__(
+        self,
+        params: ControllerParams,
+        kinematics: TruckKinematics,
+        tracker: TrackerLike | None,
+        runner: TrackingRunner | None = None,
+    ):
+        if self.needs_tracking and tracker is None and runner is None:
             raise ValueError(f"{type(self).__name__} needs a tracker")
         self.params = params
         self.kin = kinematics
         self.tracker = tracker
+        self._make_runner = (lambda: runner) if runner is not None else (
+            (lambda: ScheduledRunner(tracker)) if tracker is not None else (lambda: None)
+        )
         g = kinematics.geometry
         self._tilt_lo, self._tilt_hi = g.tilt_range
         self._h_lo = g.fork_height_range[0]
@@ -176,62 +133,107 @@ class UnloadController:
         self.phase = Phase.IDLE
         self.halt_reason: str | None = None
         self.mem = _Memory()
+        self.gate = InputGate(self.params.max_frame_age)
+        self.history = StateHistory(self.params.state_history)
+        self.switch = SwitchDebouncer(self.params.switch_debounce)
+        self.runner = self._make_runner()
         self.last_info: StepInfo | None = None
 
     @property
     def events(self) -> list[tuple[float, str]]:
-        """(t, text) of every phase change and halt."""
+        """(t, text) of every phase change, halt and first rejection of each kind."""
         return self.mem.events
 
-    def step(self, t: float, state: ForkState | None, cloud: np.ndarray | None) -> ForkCommand:
-        m = self.mem
-        if m.t0 is None:
-            m.t0 = t
-        info = StepInfo(t=t, phase=self.phase)
+    @property
+    def rejections(self) -> dict[str, int]:
+        """How many inputs were rejected, by kind of reason."""
+        return dict(self.mem.rejections)
+
+    def step(self, now: float, state: ForkState | None, frame: Frame | None) -> ForkCommand:
+        m, p = self.mem, self.params
+        info = StepInfo(t=now, phase=self.phase)
         self.last_info = info
         if self.phase in (Phase.HALTED, Phase.DONE):
             return self._hold(info)
+        if not math.isfinite(now):
+            return self._halt(info, f"controller clock not finite ({now})")
+        if m.now is not None and now < m.now:
+            return self._halt(info, f"controller clock went backwards ({now:.6f} s after {m.now:.6f} s)")
+        m.now = now
+        if m.t0 is None:
+            m.t0 = now
 
         if state is not None:
-            if not state.is_finite():
-                return self._halt(info, f"invalid truck state (non-finite values): {state}")
-            problem = self._implausible(state)
-            if problem:
-                return self._halt(info, f"implausible truck state: {problem}")
-            m.last_state = state
-            m.last_state_t = state.stamp if state.stamp is not None else t
+            halted = self._take_state(info, now, state)
+            if halted is not None:
+                return halted
         if m.last_state is None:
-            if t - m.t0 > self.params.stale_timeout:
-                return self._halt(info, f"no truck state received for {t - m.t0:.2f} s")
+            if now - m.t0 > p.stale_timeout:
+                return self._halt(info, f"no truck state received for {now - m.t0:.2f} s{self._last_rejected()}")
             return self._hold(info)
-        if t - m.last_state_t > self.params.stale_timeout:
-            return self._halt(info, f"truck state stale: last one {t - m.last_state_t:.2f} s old")
-        if t - m.t0 > self.params.timeout:
-            return self._halt(info, f"overall timeout after {t - m.t0:.1f} s in phase {self.phase.value}")
+        if now - m.last_state.stamp > p.stale_timeout:
+            return self._halt(info, f"truck state stale: last one {now - m.last_state.stamp:.2f} s old{self._last_rejected()}")
+        if now - m.t0 > p.timeout:
+            return self._halt(info, f"overall timeout after {now - m.t0:.1f} s in phase {self.phase.value}")
         s = m.last_state
 
         if self.phase is Phase.IDLE:
             m.start_height = s.fork_height
             m.tilt_reference = s.tilt
-            m.stall_ref = (t, s.fork_height)
-            m.last_cloud_t = t  # the camera clock starts with the descent
-            self._set_phase(info, Phase.LOWERING, t)
+            m.stall_ref = (now, s.fork_height)
+            m.last_frame_rx = now  # the camera watchdog starts with the descent
+            self._set_phase(info, Phase.LOWERING, now)
 
-        if cloud is not None:
-            m.last_cloud_t = t
-            halted = self._track(info, t, s, cloud)
+        if frame is not None:
+            halted = self._take_frame(info, now, frame)
             if halted is not None:
                 return halted
-        elif self._tracking_needed() and t - m.last_cloud_t > self.params.camera_timeout:
-            return self._halt(info, f"no camera frame for {t - m.last_cloud_t:.2f} s")
+        if self.runner is not None:
+            for result in self.runner.poll(now):
+                halted = self._on_result(info, now, result)
+                if halted is not None:
+                    return halted
+        if self._tracking_needed() and now - m.last_frame_rx > p.camera_timeout:
+            return self._halt(info, f"no usable camera frame for {now - m.last_frame_rx:.2f} s{self._last_rejected()}")
 
         if self.phase is Phase.LOWERING:
-            return self._lowering(info, t, s)
+            return self._lowering(info, now, s)
         if self.phase is Phase.ALIGNING:
-            return self._aligning(info, t, s)
+            return self._aligning(info, now, s)
         if self.phase is Phase.WITHDRAWING:
-            return self._withdrawing(info, t, s)
+            return self._withdrawing(info, now, s)
         raise AssertionError(f"unhandled phase {self.phase}")
+
+    def close(self) -> None:
+        if self.runner is not None:
+            self.runner.close()
+
+    # --- inputs -------------------------------------------------------------------------
+    def _reject(self, now: float, kind: str, reason: str) -> None:
+        m = self.mem
+        m.last_rejection = reason
+        n = m.rejections.get(kind, 0)
+        m.rejections[kind] = n + 1
+        if n == 0:
+            self._event(now, f"rejected {kind}: {reason}")
+
+    def _last_rejected(self) -> str:
+        return f" (last rejected input: {self.mem.last_rejection})" if self.mem.last_rejection else ""
+
+    def _take_state(self, info: StepInfo, now: float, state: ForkState) -> ForkCommand | None:
+        stamped, reason = self.gate.state(state, now)
+        if reason is not None:
+            self._reject(now, "truck state", reason)
+            return None
+        if not stamped.is_finite():
+            return self._halt(info, f"invalid truck state (non-finite values): {stamped}")
+        problem = self._implausible(stamped)
+        if problem:
+            return self._halt(info, f"implausible truck state: {problem}")
+        self.history.add(stamped)
+        switch = self.switch.update(stamped.limit_switch, stamped.stamp)
+        self.mem.last_state = replace(stamped, limit_switch=switch)
+        return None
 
     def _implausible(self, s: ForkState) -> str | None:
         """A state outside the truck's joint ranges (with sensor slack) is not believed."""
@@ -246,72 +248,113 @@ class UnloadController:
             )
         return None
 
+    def _take_frame(self, info: StepInfo, now: float, frame: Frame) -> ForkCommand | None:
+        m = self.mem
+        problem = malformed_frame(frame)
+        if problem is not None:
+            if self.needs_tracking:
+                return self._halt(info, f"malformed camera frame: {problem}")
+            return None
+        if self.runner is None or self.phase not in _ACTIVE:
+            return None
+        reason = self.gate.frame(frame, now)
+        if reason is not None:
+            self._reject(now, "camera frame", reason)
+            return None
+        state = self.history.at(frame.stamp)
+        if state is None:
+            self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
+            return None
+        m.last_frame_rx = now
+        if not m.start_submitted:
+            if self.phase is Phase.WITHDRAWING:
+                return None  # nothing to compare with
+            m.start_submitted = True
+            self.runner.submit(TrackingJob(frame, state, "start"), now)
+            return None
+        prior = m.withdrawal.prior(state.odometry) if m.withdrawal is not None else None
+        if self.phase is Phase.WITHDRAWING and prior is None:
+            return None
+        self.runner.submit(TrackingJob(frame, state, "update", prior), now)
+        return None
+
     # --- tracking -----------------------------------------------------------------------
     def _tracking_needed(self) -> bool:
-        return self.needs_tracking and self.phase in (Phase.LOWERING, Phase.ALIGNING)
+        if not self.needs_tracking or self.phase not in _ACTIVE:
+            return False
+        return self.phase is not Phase.WITHDRAWING or self.mem.withdrawal.anchor is not None
 
-    def _track(self, info: StepInfo, t: float, s: ForkState, cloud: np.ndarray) -> ForkCommand | None:
-        """Feed a new frame to the tracker. Returns a command when the controller halts."""
-        m = self.mem
-        if self.tracker is None or self.phase not in (Phase.LOWERING, Phase.ALIGNING):
-            return None
-        if not m.tracking:
-            try:
-                self.tracker.start(cloud, s)
-            except ValueError as exc:
+    def _on_result(self, info: StepInfo, now: float, r: TrackingResult) -> ForkCommand | None:
+        m, p = self.mem, self.params
+        job = r.job
+        if job.kind == "start":
+            if r.error is not None:
                 if self.needs_tracking:
-                    return self._halt(info, f"tracking could not start: {exc}")
-                self.tracker = None  # the baseline only logs the estimate
+                    return self._halt(info, r.error)
+                self.runner = None  # the baseline only logs estimates
                 return None
             m.tracking = True
-            self._event(t, "tracking started")
+            self._event(now, "tracking started")
             return None
-        try:
-            est = self.tracker.update(cloud, s)
-        except (TypeError, ValueError) as exc:  # a malformed frame (shape, dtype) from the driver
-            if self.needs_tracking:
-                return self._halt(info, f"bad camera frame: {exc}")
-            return None
-        info.estimate = est
-        if not est.valid:
+        if r.estimate is None:
+            return None  # an update queued behind a start that failed
+        withdrawing_job = job.prior_T_o_pallet is not None
+        if withdrawing_job != (self.phase is Phase.WITHDRAWING):
+            return None  # made for another phase
+        est = r.estimate
+        info.estimates.append(est)
+        info.estimate_stamps.append(r.frame_stamp)
+        age = now - r.frame_stamp
+        if not est.valid or age > p.max_frame_age:
             m.invalid_frames += 1
-            if self.needs_tracking and m.invalid_frames > self.params.max_invalid_frames:
-                return self._halt(
-                    info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {est.reason})"
-                )
+            why = est.reason if not est.valid else f"estimate {age:.3f} s old when it arrived"
+            if self.needs_tracking and m.invalid_frames > p.max_invalid_frames:
+                return self._halt(info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {why})")
             return None
         m.invalid_frames = 0
-        m.estimate = est
-        m.estimate_t = t
-        if self.needs_tracking and abs(est.relative_roll) > self.params.max_roll:
+        if withdrawing_job:
+            reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet) if self.needs_tracking else None
+            return self._halt(info, f"withdrawal: {reason}") if reason else None
+        m.estimate, m.estimate_stamp, m.estimate_state = est, r.frame_stamp, job.state
+        if not self.needs_tracking:
+            return None
+        if abs(est.relative_roll) > p.max_roll:
             return self._halt(
                 info,
                 f"pallet roll relative to the fork {math.degrees(est.relative_roll):.2f} deg exceeds "
-                f"{math.degrees(self.params.max_roll):.2f} deg (the fork cannot roll)",
+                f"{math.degrees(p.max_roll):.2f} deg (the fork cannot roll)",
             )
-        within = abs(est.relative_tilt) <= self.params.tilt_threshold
+        s = job.state  # the fork as it was when the frame was taken
+        within = abs(est.relative_tilt) <= p.tilt_threshold
         if self.adjusts_tilt and not within:
-            ref = float(np.clip(s.tilt + est.relative_tilt, self._tilt_lo, self._tilt_hi))
-            m.tilt_reference = ref
+            needed = s.tilt + est.relative_tilt
+            lo, hi = self._tilt_lo - p.tilt_threshold, self._tilt_hi + p.tilt_threshold
+            if not lo <= needed <= hi:
+                return self._halt(
+                    info,
+                    f"the pallet needs a fork tilt of {math.degrees(needed):.2f} deg, beyond the truck's range "
+                    f"[{math.degrees(self._tilt_lo):.1f}, {math.degrees(self._tilt_hi):.1f}] deg",
+                )
+            m.tilt_reference = float(np.clip(needed, self._tilt_lo, self._tilt_hi))
         # Aligned frames count only once released, and only while the fork stands still: on a
         # "down" surface the switch opens before the pallet has turned, and the lift's lag
         # carries the fork on down for a while after it is told to stop.
-        if self.phase is Phase.ALIGNING and within:
-            if m.aligned and abs(m.aligned[-1] - s.fork_height) > self.params.stall_min_motion:
+        if self.phase is Phase.ALIGNING and within and r.frame_stamp >= (m.align_since or math.inf):
+            if m.aligned and abs(m.aligned[-1] - s.fork_height) > p.stall_min_motion:
                 m.aligned.clear()
             m.aligned.append(s.fork_height)
         else:
             m.aligned.clear()
         return None
 
-    def _fresh_estimate(self, t: float) -> TrackingEstimate | None:
+    def _fresh_estimate(self, now: float) -> TrackingEstimate | None:
         m = self.mem
-        if m.estimate is None or t - m.estimate_t > self.params.camera_timeout:
+        if m.estimate is None or now - m.estimate_stamp > self.params.max_frame_age + self.params.camera_timeout:
             return None
         return m.estimate
 
     # --- phases -------------------------------------------------------------------------
-    def _lowering(self, info: StepInfo, t: float, s: ForkState) -> ForkCommand:
+    def _lowering(self, info: StepInfo, now: float, s: ForkState) -> ForkCommand:
         m, p = self.mem, self.params
         if s.limit_switch:
             m.release_height = None
@@ -324,100 +367,108 @@ class UnloadController:
             # stall: the lift is commanded down but the fork does not move (the chain cannot push)
             t_ref, h_ref = m.stall_ref
             if h_ref - s.fork_height > p.stall_min_motion:
-                m.stall_ref = (t, s.fork_height)
-            elif t - t_ref > p.stall_timeout:
+                m.stall_ref = (now, s.fork_height)
+            elif now - t_ref > p.stall_timeout:
                 return self._halt(
                     info,
                     f"fork cannot descend (moved {1000 * max(h_ref - s.fork_height, 0.0):.1f} mm down in "
-                    f"{t - t_ref:.1f} s) with the limit switch still on: the pallet is wedged on the fork",
+                    f"{now - t_ref:.1f} s) with the limit switch still on: the pallet is wedged on the fork",
                 )
-            halted = self._witness(info, t)
+            halted = self._witness(info, now)
             if halted is not None:
                 return halted
         else:
             m.witness_since = None
             if m.release_height is None:
                 m.release_height = s.fork_height
-                self._event(t, f"limit switch off at fork height {s.fork_height:.3f} m")
+                self._event(now, f"limit switch off at fork height {s.fork_height:.3f} m")
             if m.release_height - s.fork_height >= p.release_extra_descent:
-                self._set_phase(info, Phase.ALIGNING, t)
-                return self._aligning(info, t, s)
+                self._set_phase(info, Phase.ALIGNING, now)
+                return self._aligning(info, now, s)
         lift = -p.lower_speed
         if p.alternate_tilt_and_height and abs(m.tilt_reference - s.tilt) > p.tilt_settle:
             lift = 0.0
         return self._command(info, lift, 0.0)
 
-    def _witness(self, info: StepInfo, t: float) -> ForkCommand | None:
+    def _witness(self, info: StepInfo, now: float) -> ForkCommand | None:
         """Second witness of unloading: the tracker's height offset against the limit switch."""
         m, p = self.mem, self.params
-        est = self._fresh_estimate(t)
+        est = self._fresh_estimate(now)
         if not self.needs_tracking or est is None:
             return None
         if est.height_offset > p.witness_height:
             if m.witness_since is None:
-                m.witness_since = t
-            elif t - m.witness_since > p.witness_timeout:
+                m.witness_since = now
+            elif now - m.witness_since > p.witness_timeout:
                 return self._halt(
                     info,
                     f"sensors disagree: the limit switch says loaded but the tracker says the pallet rests "
                     f"{1000 * est.height_offset:.0f} mm above the fork's carry position for "
-                    f"{t - m.witness_since:.1f} s (check the limit switch)",
+                    f"{now - m.witness_since:.1f} s (check the limit switch)",
                 )
         else:
             m.witness_since = None
         return None
 
-    def _aligning(self, info: StepInfo, t: float, s: ForkState) -> ForkCommand:
+    def _aligning(self, info: StepInfo, now: float, s: ForkState) -> ForkCommand:
         m, p = self.mem, self.params
         if m.align_since is None:
-            m.align_since = t
-        est = self._fresh_estimate(t)
+            m.align_since = now
+            m.aligned.clear()
+        est = self._fresh_estimate(now)
         if (
             self.needs_tracking
             and not s.limit_switch
             and est is not None
-            and t - m.align_since > p.witness_timeout
+            and now - m.align_since > p.witness_timeout
             and est.height_offset < p.witness_release
         ):
             return self._halt(
                 info,
                 f"sensors disagree: the limit switch says released but the tracker says the pallet is still "
-                f"carried (height offset {1000 * est.height_offset:.1f} mm after {t - m.align_since:.1f} s): "
+                f"carried (height offset {1000 * est.height_offset:.1f} mm after {now - m.align_since:.1f} s): "
                 "check the limit switch",
             )
         if s.limit_switch:
             # the load bears on the heel again (e.g. the tilt moved the heel up): lower further
             m.align_since = None
-            self._set_phase(info, Phase.LOWERING, t)
-            m.stall_ref = (t, s.fork_height)
+            self._set_phase(info, Phase.LOWERING, now)
+            m.stall_ref = (now, s.fork_height)
             return self._command(info, -p.lower_speed, 0.0)
+        if now - m.align_since > p.align_timeout:
+            rel = f"{math.degrees(est.relative_tilt):.2f} deg" if est is not None else "unknown"
+            return self._halt(info, f"could not align within {p.align_timeout:.1f} s (relative tilt {rel})")
         if self.adjusts_tilt:
-            aligned = len(m.aligned) >= p.aligned_frames and self._fresh_estimate(t) is not None
+            aligned = len(m.aligned) >= p.aligned_frames and est is not None
             if not aligned or abs(m.tilt_reference - s.tilt) > p.tilt_settle:
                 return self._command(info, 0.0, 0.0)
-        self._start_withdrawal(info, t, s)
-        return self._withdrawing(info, t, s)
+        self._start_withdrawal(info, now, s)
+        return self._withdrawing(info, now, s)
 
-    def _start_withdrawal(self, info: StepInfo, t: float, s: ForkState) -> None:
-        self.mem.line = (s.odometry, s.fork_height, s.tilt)
-        self.mem.tilt_reference = s.tilt
-        self._set_phase(info, Phase.WITHDRAWING, t)
+    def _start_withdrawal(self, info: StepInfo, now: float, s: ForkState) -> None:
+        m = self.mem
+        anchor = None
+        if self.needs_tracking and m.estimate is not None and m.estimate_state is not None:
+            anchor = (np.asarray(m.estimate.T_o_pallet, dtype=float), m.estimate_state.odometry)
+        m.withdrawal = WithdrawalMonitor(self.params, self.insertion, now, s, anchor)
+        m.tilt_reference = s.tilt
+        m.invalid_frames = 0
+        self._set_phase(info, Phase.WITHDRAWING, now)
 
-    def _withdrawing(self, info: StepInfo, t: float, s: ForkState) -> ForkCommand:
-        p = self.params
-        odo0, h0, tilt0 = self.mem.line
-        withdrawn = odo0 - s.odometry  # reversing: odometry decreases
-        # The line through the fork at tilt0: moving back by w raises the heel by w*tan(tilt0)
-        # (positive tilt = tips down, so going back along the tines goes up).
-        slope = math.tan(tilt0)
-        target = h0 + max(withdrawn, 0.0) * slope
-        err = target - s.fork_height
+    def _withdrawing(self, info: StepInfo, now: float, s: ForkState) -> ForkCommand:
+        p, wd = self.params, self.mem.withdrawal
+        withdrawn = wd.withdrawn(s)
+        err = wd.target_height(withdrawn) - s.fork_height
         info.withdrawn = withdrawn
         info.line_height_error = err
-        if withdrawn >= self.insertion * math.cos(tilt0) + p.clear_margin:
-            self._set_phase(info, Phase.DONE, t)
+        if withdrawn >= wd.done_distance:
+            self._set_phase(info, Phase.DONE, now)
             return self._hold(info)
-        lift = p.withdraw_kp * err + p.withdraw_speed * slope  # P + feed-forward along the line
+        reason = wd.check_state(now, s)
+        if reason is not None:
+            return self._halt(info, f"withdrawal: {reason}")
+        # P + feed-forward along the line: moving back by w raises the heel by w*tan(tilt0)
+        lift = p.withdraw_kp * err + p.withdraw_speed * math.tan(wd.tilt0)
         return self._command(info, lift, -p.withdraw_speed)
 
     # --- helpers ------------------------------------------------------------------------
@@ -463,21 +514,28 @@ class NoTiltControl(UnloadController):
     name = "none"
 
 
-def make_controller(cfg, kind: str = "proposed", tracker: TrackerLike | None = None, kinematics=None) -> UnloadController:
+def make_controller(
+    cfg,
+    kind: str = "proposed",
+    tracker: TrackerLike | None = None,
+    kinematics=None,
+    runner: TrackingRunner | None = None,
+) -> UnloadController:
     """Build a controller from the config tree. ``kind``: ``"proposed"`` or ``"none"``.
 
-    Without ``tracker`` one is made with :func:`palletrack.tracking.make_tracker`.
+    Without ``tracker`` one is made with :func:`palletrack.tracking.make_tracker`; without
+    ``runner`` it runs in a :class:`ScheduledRunner` (measured compute time as latency).
     """
     from ..kinematics import make_kinematics
 
     kin = kinematics or make_kinematics(cfg)
-    if tracker is None:
+    if tracker is None and runner is None:
         from ..tracking import make_tracker
 
         tracker = make_tracker(cfg)
     params = ControllerParams.from_config(cfg.controller)
     if kind == "proposed":
-        return UnloadController(params, kin, tracker)
+        return UnloadController(params, kin, tracker, runner)
     if kind == "none":
-        return NoTiltControl(params, kin, tracker)
+        return NoTiltControl(params, kin, tracker, runner)
     raise ValueError(f"unknown controller {kind!r}: expected 'proposed' or 'none'")

@@ -1,0 +1,82 @@
+"""A short history of truck states, to know the fork's pose at a camera frame's time.
+
+A frame captured at ``t`` must be tracked with the fork state at ``t``, not with the newest
+state: on a truck, a frame 100 ms old while the fork tilts at 3 deg/s is 0.3 deg off, more
+than the controller's 0.25 deg threshold. :meth:`StateHistory.at` interpolates **linearly**
+between the two states whose receive stamps bracket ``t`` (reach, fork height, tilt,
+odometry; the limit switch is taken from the state at or before ``t``). Linear interpolation
+is exact for a fork moving at constant rates, and between 50 Hz samples its error for a
+smoothly accelerating tilt is at most ``dt**2 / 8 * |tilt''|`` (tested).
+
+Slightly past the newest state (a frame can be newer than the last state received), the
+last two states are extrapolated linearly for at most ``max_extrapolation_s``; older than
+the oldest kept state, or further ahead, there is no answer (``None``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+from ..kinematics import ForkState
+
+__all__ = ["StateHistory"]
+
+
+def _lerp(a: ForkState, b: ForkState, t: float) -> ForkState:
+    span = b.stamp - a.stamp
+    w = (t - a.stamp) / span if span > 0 else 1.0
+    return ForkState(
+        reach=a.reach + w * (b.reach - a.reach),
+        fork_height=a.fork_height + w * (b.fork_height - a.fork_height),
+        tilt=a.tilt + w * (b.tilt - a.tilt),
+        limit_switch=a.limit_switch if w < 1.0 else b.limit_switch,
+        odometry=a.odometry + w * (b.odometry - a.odometry),
+        stamp=t,
+    )
+
+
+class StateHistory:
+    """States by receive stamp (controller clock), kept for ``span_s`` behind the newest."""
+
+    def __init__(self, span_s: float = 1.0, max_extrapolation_s: float = 0.05):
+        if not (span_s > 0 and max_extrapolation_s >= 0):
+            raise ValueError("span_s must be > 0 and max_extrapolation_s >= 0")
+        self.span_s = span_s
+        self.max_extrapolation_s = max_extrapolation_s
+        self._states: deque[ForkState] = deque()
+        self._stamps: deque[float] = deque()
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    @property
+    def newest(self) -> ForkState | None:
+        return self._states[-1] if self._states else None
+
+    def add(self, state: ForkState) -> None:
+        """Append a state; its ``stamp`` must be finite and newer than the newest kept."""
+        if state.stamp is None or not math.isfinite(state.stamp):
+            raise ValueError("a state in the history needs a finite stamp")
+        if self._stamps and state.stamp <= self._stamps[-1]:
+            raise ValueError(f"state stamp {state.stamp:.6f} not newer than {self._stamps[-1]:.6f}")
+        self._states.append(state)
+        self._stamps.append(state.stamp)
+        while self._stamps[0] < state.stamp - self.span_s and len(self._states) > 2:
+            self._states.popleft()
+            self._stamps.popleft()
+
+    def at(self, t: float) -> ForkState | None:
+        """The fork state at ``t`` (controller clock), or None if the history cannot say."""
+        n = len(self._states)
+        if n == 0 or t < self._stamps[0]:
+            return None
+        if t >= self._stamps[-1]:
+            if t - self._stamps[-1] > self.max_extrapolation_s:
+                return None
+            if n == 1 or t == self._stamps[-1]:
+                return _lerp(self._states[-1], self._states[-1], t)
+            return _lerp(self._states[-2], self._states[-1], t)
+        i = bisect.bisect_right(self._stamps, t)  # stamps[i-1] <= t < stamps[i]
+        return _lerp(self._states[i - 1], self._states[i], t)

@@ -1,0 +1,117 @@
+"""What the controller accepts as input: one clock, stamped states and frames.
+
+Everything is judged on the controller's own monotonic clock (``now`` of each step):
+``ForkState.stamp`` and ``Frame.stamp`` are times on that clock (receive time, or a frame's
+capture time translated to it by the driver). The truck's own clock (``truck_stamp``) is
+never compared with it.
+
+A state or frame is **rejected** (not used; the reason is reported) when its stamp is not
+finite, lies in the future, is not newer than the previous one (replayed, duplicated,
+reordered), or — for frames — is older than ``max_frame_age`` on arrival, or is the very
+same image as the previous frame (a frozen camera repeats its last image with new
+stamps; real depth noise never repeats). Rejections feed the watchdogs: a stream that only
+delivers rejected data goes stale and the controller halts, naming the last rejection.
+
+A **malformed** frame (not an array of float points shaped (H, W, 3) or (N, 3)) is a
+broken driver, not bad luck: the controller halts on it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..kinematics import ForkState
+from ..tracking.frame import Frame
+
+__all__ = ["InputGate", "SwitchDebouncer", "malformed_frame"]
+
+_FUTURE_SLACK = 1e-6  # s: a stamp this much ahead of now is rounding, not the future
+
+
+def malformed_frame(frame: object) -> str | None:
+    """Why ``frame`` cannot be a camera frame at all, or None."""
+    if not isinstance(frame, Frame):
+        return f"expected a Frame, got {type(frame).__name__}"
+    p = frame.points_C
+    if not isinstance(p, np.ndarray):
+        return f"points_C is {type(p).__name__}, not a numpy array"
+    if p.dtype.kind != "f":
+        return f"points_C has dtype {p.dtype}, expected float"
+    if not ((p.ndim == 3 or p.ndim == 2) and p.shape[-1] == 3):
+        return f"points_C has shape {p.shape}, expected (H, W, 3) or (N, 3)"
+    return None
+
+
+def _fingerprint(points: np.ndarray) -> bytes:
+    flat = points.reshape(-1)
+    step = max(1, flat.size // 4096)
+    return hashlib.blake2b(np.ascontiguousarray(flat[::step]).tobytes(), digest_size=16).digest()
+
+
+@dataclass
+class InputGate:
+    """Checks stamps and order of states and frames (see module doc)."""
+
+    max_frame_age: float
+    last_state_stamp: float = -math.inf
+    last_frame_stamp: float = -math.inf
+    _last_print: bytes | None = None
+
+    def state(self, state: ForkState, now: float) -> tuple[ForkState | None, str | None]:
+        """The state stamped on the controller clock (receive time ``now`` if it has no
+        stamp), or a rejection reason."""
+        if state.stamp is None:
+            state = replace(state, stamp=now)
+        st = state.stamp
+        if not math.isfinite(st):
+            return None, f"truck state with a non-finite stamp {st}"
+        if st > now + _FUTURE_SLACK:
+            return None, f"truck state stamped {st - now:.3f} s in the future"
+        if st <= self.last_state_stamp:
+            return None, f"truck state not newer than the last one (stamp {st:.3f} <= {self.last_state_stamp:.3f})"
+        self.last_state_stamp = st
+        return state, None
+
+    def frame(self, frame: Frame, now: float) -> str | None:
+        """None if the frame is accepted, else why it was rejected."""
+        st = frame.stamp
+        if not math.isfinite(st):
+            return f"camera frame with a non-finite stamp {st}"
+        if st > now + _FUTURE_SLACK:
+            return f"camera frame stamped {st - now:.3f} s in the future"
+        if now - st > self.max_frame_age:
+            return f"camera frame {now - st:.3f} s old (limit {self.max_frame_age:.3f} s)"
+        if st <= self.last_frame_stamp:
+            return f"camera frame not newer than the last one (stamp {st:.3f} <= {self.last_frame_stamp:.3f})"
+        fp = _fingerprint(frame.points_C)
+        self.last_frame_stamp = st
+        if fp == self._last_print:
+            return "camera frame identical to the previous one (camera frozen)"
+        self._last_print = fp
+        return None
+
+
+@dataclass
+class SwitchDebouncer:
+    """The heel limit switch as the controller believes it: a new raw reading counts once
+    it has held for ``hold_s`` (by state stamps). Starts at the first reading."""
+
+    hold_s: float
+    value: bool | None = None
+    _candidate: bool | None = None
+    _since: float = 0.0
+
+    def update(self, raw: bool, stamp: float) -> bool:
+        if self.value is None:
+            self.value = raw
+        if raw == self.value:
+            self._candidate = None
+        elif self._candidate != raw:
+            self._candidate, self._since = raw, stamp
+        if self._candidate is not None and stamp - self._since >= self.hold_s - 1e-9:
+            self.value, self._candidate = raw, None
+        return self.value

@@ -1,0 +1,71 @@
+"""Controller settings in SI units and radians (``controller:`` in the config)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["ControllerParams"]
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """See ``docs/controller.md`` and the ``controller:`` section of the default config."""
+
+    tilt_threshold: float = math.radians(0.25)
+    lower_speed: float = 0.05
+    withdraw_speed: float = 0.10
+    withdraw_kp: float = 2.0
+    clear_margin: float = 0.10
+    release_extra_descent: float = 0.015
+    max_descent: float = 0.40
+    stall_timeout: float = 3.0
+    stall_min_motion: float = 0.003
+    alternate_tilt_and_height: bool = False
+    tilt_settle: float = math.radians(0.1)
+    aligned_frames: int = 2
+    max_invalid_frames: int = 5
+    stale_timeout: float = 0.5
+    camera_timeout: float = 1.0
+    max_roll: float = math.radians(2.0)
+    witness_height: float = 0.03
+    witness_release: float = 0.003
+    witness_timeout: float = 1.5
+    timeout: float = 120.0
+    # inputs and time
+    max_frame_age: float = 0.5
+    state_history: float = 1.0
+    switch_debounce: float = 0.1
+    # phases
+    align_timeout: float = 15.0
+    withdraw_distance_tolerance: float = 0.05
+    withdraw_time_factor: float = 1.5
+    odometry_stall_timeout: float = 0.6
+    odometry_speed_tolerance: float = 0.5
+    withdraw_drag_halt: float = 0.003
+    withdraw_odometry_disagreement: float = 0.03
+
+    @classmethod
+    def from_config(cls, c) -> "ControllerParams":
+        return cls(
+            tilt_threshold=c.tilt_threshold,
+            lower_speed=c.lower_speed_m_s,
+            withdraw_speed=c.withdraw_speed_m_s,
+            withdraw_kp=c.withdraw_kp,
+            clear_margin=c.clear_margin_m,
+            release_extra_descent=c.release_extra_descent_m,
+            max_descent=c.max_descent_m,
+            stall_timeout=c.stall_timeout_s,
+            stall_min_motion=c.stall_min_motion_m,
+            alternate_tilt_and_height=c.alternate_tilt_and_height,
+            tilt_settle=c.tilt_settle,
+            aligned_frames=c.aligned_frames_required,
+            max_invalid_frames=c.max_invalid_frames,
+            stale_timeout=c.stale_timeout_s,
+            camera_timeout=c.camera_timeout_s,
+            max_roll=c.max_roll,
+            witness_height=c.witness_height_m,
+            witness_release=c.witness_release_m,
+            witness_timeout=c.witness_timeout_s,
+            timeout=c.timeout_s,
+        )
