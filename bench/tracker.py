@@ -70,7 +70,7 @@ def load_average() -> str:
 def import_open3d():
     try:
         import open3d as o3d  # noqa: F401
-    except Exception as exc:  # ImportError, or OSError when libusb-1.0-0 is missing
+    except (ImportError, OSError) as exc:  # OSError: a shared library (libusb-1.0-0) is missing
         return None, f"{type(exc).__name__}: {exc}"
     return o3d, None
 

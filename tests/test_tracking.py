@@ -28,7 +28,7 @@ from palletrack.synthetic import (
     pallet_model,
     support_plane,
 )
-from palletrack.tracking import PalletTracker, TooFewPoints, TrackerNotStarted, TrackingEstimate, make_tracker
+from palletrack.tracking import MalformedInput, PalletTracker, TooFewPoints, TrackerNotStarted, TrackingEstimate, make_tracker
 
 CFG = load_config()
 KIN = make_kinematics(CFG)
@@ -261,19 +261,36 @@ def test_clutter_in_the_box_is_not_a_pallet(started):
 
 
 def test_wrong_input_is_a_programming_error(started):
+    """Malformed input raises MalformedInput (a ValueError; a TypeError too for wrong types),
+    which a caller can catch apart from the tracker's own bugs."""
     state = ForkState(reach=0.1, fork_height=1.0, tilt=0.0, limit_switch=True)
-    with pytest.raises(TypeError):
-        started.update(np.zeros((10, 3), dtype=np.int32), state)
-    with pytest.raises(ValueError):
-        started.update(np.zeros((10, 2)), state)
-    with pytest.raises(ValueError):
-        started.update(np.zeros((576, 640, 4), dtype=np.float32), state)
-    with pytest.raises(TypeError):
-        started.update([[0.0, 0.0, 1.0]], state)
-    with pytest.raises(TypeError):
-        started.update(np.zeros((10, 3)), (0.1, 1.0, 0.0))
-    with pytest.raises(ValueError):
-        started.update(np.zeros((10, 3)), ForkState(reach=0.1, fork_height=float("nan"), tilt=0.0, limit_switch=True))
+    for cloud, st, kind in [
+        (np.zeros((10, 3), dtype=np.int32), state, TypeError),
+        (np.zeros((10, 2)), state, ValueError),
+        (np.zeros((576, 640, 4), dtype=np.float32), state, ValueError),
+        ([[0.0, 0.0, 1.0]], state, TypeError),
+        (np.zeros((10, 3)), (0.1, 1.0, 0.0), TypeError),
+        (np.zeros((10, 3)), ForkState(reach=0.1, fork_height=float("nan"), tilt=0.0, limit_switch=True), ValueError),
+    ]:
+        with pytest.raises(MalformedInput) as err:
+            started.update(cloud, st)
+        assert isinstance(err.value, kind)
+
+
+def test_a_bug_inside_update_is_raised_not_turned_into_an_invalid_frame(monkeypatch):
+    """Only bad data gives valid=False; an exception from the tracker's own code propagates."""
+    import palletrack.tracking.tracker as tracker_module
+
+    tracker = make_tracker(CFG)
+    tracker.start(start_frame("carton", 0.002), STATE0)
+    frame, state, _, _ = case("carton", 0.002, 0.1, 0.0, 0.0, 0.0)
+
+    def broken(*args, **kwargs):
+        raise IndexError("a bug in the solver")
+
+    monkeypatch.setattr(tracker_module, "register", broken)
+    with pytest.raises(IndexError, match="a bug in the solver"):
+        tracker.update(frame, state)
 
 
 def test_update_before_start_raises_and_reset_forgets():

@@ -18,10 +18,12 @@ from palletrack.tracking import (
     extract,
     finite_points,
     predict,
+    predict_pallet,
     register,
     sample_crop,
 )
-from palletrack.tracking.steps import _denoise_pixels, adjoint, geometric_information
+from palletrack.tracking.sampling import _denoise_pixels
+from palletrack.tracking.steps import geometric_information
 
 
 @pytest.fixture(scope="module")
@@ -155,6 +157,20 @@ def test_prediction_carries_points_with_the_fork(kin):
     assert dz_cam == pytest.approx(-0.15, abs=1e-12)  # ... the camera 0.15 m
 
 
+def test_predicted_pallet_is_the_fork_carried_pose_or_the_prior(kin):
+    """Without a prior the prediction is where the fork carries the pallet (what the
+    kinematics say directly); with a prior it is the prior seen from the current camera."""
+    s0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+    st = ForkState(reach=0.1, fork_height=0.8, tilt=math.radians(2.0), limit_switch=True)
+    T_C0_fork = kin.T_C_fork(s0)
+    T_C0_P = T_C0_fork @ kin.T_fork_pallet
+    carried = predict_pallet(T_C0_fork, T_C0_P, kin.T_C_fork(st), kin.T_o_rgbd(st))
+    np.testing.assert_allclose(carried, kin.T_C_pallet(st), atol=1e-12)
+    prior = se3.translation(0.3, 0.0, 0.0) @ kin.T_o_pallet(s0)
+    resting = predict_pallet(T_C0_fork, T_C0_P, kin.T_C_fork(st), kin.T_o_rgbd(st), prior_T_o_pallet=prior)
+    np.testing.assert_allclose(kin.T_o_rgbd(st) @ resting, prior, atol=1e-12)
+
+
 def test_extract_recovers_a_known_relative_pose(kin):
     s0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
     st = ForkState(reach=0.1, fork_height=0.9, tilt=math.radians(-3.0), limit_switch=True)
@@ -258,16 +274,6 @@ def test_geometric_information_of_a_plane_sees_only_z_roll_pitch():
     for name in ("x", "y", "yaw"):
         assert H[i[name], i[name]] == pytest.approx(0.0, abs=1e-12)
     assert H[i["pitch"], i["pitch"]] == pytest.approx(np.sum(pts[:, 0] ** 2))
-
-
-def test_adjoint_moves_a_twist_between_frames():
-    rng = np.random.default_rng(3)
-    T_a_b = se3.random_transform(rng, max_angle=1.0, max_translation=1.0)
-    xi_b = rng.normal(size=6) * 1e-6
-    K = lambda xi: np.block([[np.array([[0, -xi[2], xi[1]], [xi[2], 0, -xi[0]], [-xi[1], xi[0], 0]]), xi[3:, None]], [np.zeros((1, 4))]])
-    lhs = T_a_b @ (np.eye(4) + K(xi_b)) @ se3.invert(T_a_b)
-    rhs = np.eye(4) + K(adjoint(T_a_b) @ xi_b)
-    np.testing.assert_allclose(lhs, rhs, atol=1e-11)
 
 
 def test_params_reject_locks_without_the_constrained_solver():

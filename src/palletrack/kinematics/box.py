@@ -46,10 +46,19 @@ class OrientedBox:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of the (N, 3) points (in ``frame``) inside the closed box.
 
-        NaN points are outside.
+        NaN and inf points are outside. Works in the points' dtype (float32 clouds stay
+        float32) and column by column (a reduction over a length-3 axis is slow in numpy):
+        this is the crop's inner loop.
         """
-        R = self.T_frame_box[:3, :3]
-        t = self.T_frame_box[:3, 3]
+        points = np.asarray(points)
+        dtype = np.float32 if points.dtype == np.float32 else np.float64
+        R = self.T_frame_box[:3, :3].astype(dtype)
+        t = self.T_frame_box[:3, 3].astype(dtype)
+        h = self.half_extents.astype(dtype)
+        d = [points[:, k] - t[k] for k in range(3)]
+        inside = np.ones(points.shape[0], dtype=bool)
         with np.errstate(invalid="ignore"):
-            local = (points - t) @ R  # == R^T (p - t), row-wise
-            return np.all(np.abs(local) <= self.half_extents, axis=-1)
+            for j in range(3):
+                local = d[0] * R[0, j] + d[1] * R[1, j] + d[2] * R[2, j]  # (R^T (p - t))_j
+                inside &= np.abs(local) <= h[j]
+        return inside

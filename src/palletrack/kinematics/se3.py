@@ -47,6 +47,10 @@ __all__ = [
     "roll",
     "yaw",
     "rotation_angle",
+    "skew",
+    "so3_exp",
+    "adjoint",
+    "euler_zyx",
     "random_transform",
 ]
 
@@ -170,6 +174,42 @@ def rotation_angle(T_or_R: np.ndarray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+def euler_zyx(T_or_R: np.ndarray) -> tuple[float, float, float]:
+    """``(yaw, pitch, roll)`` with ``R = rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)``.
+
+    For a rotation without yaw, ``pitch`` and ``roll`` equal :func:`pitch` and :func:`roll`.
+    """
+    R = _R(T_or_R)
+    p = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    return float(np.arctan2(R[1, 0], R[0, 0])), p, float(np.arctan2(R[2, 1], R[2, 2]))
+
+
+# --- Lie-group helpers; twists are ordered [rotation; translation] --------------------
+def skew(w: np.ndarray) -> np.ndarray:
+    """3x3 cross-product matrix: ``skew(w) @ v == np.cross(w, v)``."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """3x3 rotation by the rotation vector ``w`` (axis * angle, rad): Rodrigues' formula."""
+    theta = float(np.linalg.norm(w))
+    K = skew(w)
+    if theta < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta**2) * (K @ K)
+
+
+def adjoint(T_a_b: np.ndarray) -> np.ndarray:
+    """6x6 adjoint for twists ``[rotation; translation]``: a perturbation ``exp(xi_b)`` in
+    frame b equals ``exp(adjoint(T_a_b) @ xi_b)`` in frame a (``T_a_b exp(xi_b) T_b_a``)."""
+    R = T_a_b[:3, :3]
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3] = R
+    Ad[3:, 3:] = R
+    Ad[3:, :3] = skew(T_a_b[:3, 3]) @ R
+    return Ad
+
+
 def random_transform(
     rng: np.random.Generator, max_angle: float = np.pi, max_translation: float = 1.0
 ) -> np.ndarray:
@@ -177,7 +217,5 @@ def random_transform(
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = rng.uniform(0.0, max_angle)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
     t = rng.uniform(-max_translation, max_translation, size=3)
-    return from_rt(R, t)
+    return from_rt(so3_exp(angle * axis), t)

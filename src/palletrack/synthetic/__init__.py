@@ -16,7 +16,7 @@ from .scene import (
     pallet_model,
     support_plane,
 )
-from .sequence import GroundTruth, SyntheticFrame, descent_sequence, displaced_case, ground_truth
+from .sequence import SyntheticFrame, TrackerTruth, descent_sequence, displaced_case, ground_truth
 from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
 
 __all__ = [
@@ -31,7 +31,7 @@ __all__ = [
     "NO_NOISE",
     "SyntheticDepthCamera",
     "make_synthetic_camera",
-    "GroundTruth",
+    "TrackerTruth",
     "ground_truth",
     "SyntheticFrame",
     "descent_sequence",

@@ -1,6 +1,8 @@
 """Ground truth and scripted sequences for tests and benchmarks.
 
-:func:`ground_truth` says what a perfect tracker would report for a known pallet pose;
+:func:`ground_truth` says what a perfect tracker would report for a known pallet pose
+(:class:`TrackerTruth`, from :func:`palletrack.kinematics.pallet_relative_to_fork`, the
+definition the tracker's estimate uses too);
 :func:`descent_sequence` scripts a descent: the fork goes down at a constant speed, the
 pallet lands on an inclined surface, tips onto it while the fork keeps going down, and the
 fork tilt follows the pallet part of the way. The motion is kinematic (no physics): what
@@ -16,32 +18,36 @@ from typing import Iterator
 
 import numpy as np
 
-from ..kinematics import ForkState, TruckKinematics, se3
+from ..kinematics import ForkState, TruckKinematics, pallet_relative_to_fork, se3
 from .camera import SyntheticDepthCamera
 from .scene import Plane, SceneModel, displaced_pallet_pose, ground_plane, support_plane
 
-__all__ = ["GroundTruth", "ground_truth", "SyntheticFrame", "descent_sequence", "displaced_case"]
+__all__ = ["TrackerTruth", "ground_truth", "SyntheticFrame", "descent_sequence", "displaced_case"]
 
 
 @dataclass(frozen=True)
-class GroundTruth:
-    """What the tracker should report (radians, metres), from the true pallet pose."""
+class TrackerTruth:
+    """What a perfect tracker would report for a synthetic frame (radians, metres): the
+    fields of :class:`~palletrack.tracking.TrackingEstimate` it is compared with. (The
+    simulator's richer truth is :class:`palletrack.sim.GroundTruth`.)"""
 
     relative_tilt: float
     pallet_tilt_change: float
     height_offset: float
     relative_roll: float
+    T_o_pallet: np.ndarray = field(repr=False)
 
 
-def ground_truth(kin: TruckKinematics, state: ForkState, state0: ForkState, T_o_pallet: np.ndarray) -> GroundTruth:
+def ground_truth(kin: TruckKinematics, state: ForkState, state0: ForkState, T_o_pallet: np.ndarray) -> TrackerTruth:
     """Truth for a pallet at ``T_o_pallet`` when the fork is at ``state`` (``state0``: at
     ``start``, when the pallet lay flat on the fork)."""
-    T_fork_pallet = se3.invert(kin.T_o_fork(state)) @ T_o_pallet
-    return GroundTruth(
-        relative_tilt=se3.pitch(T_fork_pallet),
+    rel = pallet_relative_to_fork(kin.T_o_fork(state), T_o_pallet, kin.T_o_pallet(state))
+    return TrackerTruth(
+        relative_tilt=rel.relative_tilt,
         pallet_tilt_change=se3.pitch(T_o_pallet) - se3.pitch(kin.T_o_pallet(state0)),
-        height_offset=float(T_o_pallet[2, 3] - kin.T_o_pallet(state)[2, 3]),
-        relative_roll=se3.roll(T_fork_pallet),
+        height_offset=rel.height_offset,
+        relative_roll=rel.relative_roll,
+        T_o_pallet=np.array(T_o_pallet, dtype=np.float64),
     )
 
 
@@ -52,7 +58,7 @@ class SyntheticFrame:
     points_C: np.ndarray
     state: ForkState
     T_o_pallet: np.ndarray
-    truth: GroundTruth
+    truth: TrackerTruth
     planes: tuple[Plane, ...] = field(default=(), repr=False)
 
 

@@ -4,9 +4,13 @@ Two levels:
 
 - :func:`make_tracker` ``(cfg)`` builds a :class:`PalletTracker`: ``start(points_C, state)``
   at the beginning of the descent, ``update(points_C, state) -> TrackingEstimate`` per frame;
-- the steps it chains, in :mod:`palletrack.tracking.steps`: :func:`crop`, :func:`downsample`
-  (or both at once, :func:`sample_crop`), :func:`predict`, :func:`build_reference`,
-  :func:`register`, :func:`extract`.
+- the steps it chains (:mod:`palletrack.tracking.steps` gathers them from their modules):
+  :func:`crop`, :func:`downsample` (or both at once, :func:`sample_crop`),
+  :func:`predict_pallet` (:func:`predict`), :func:`build_reference`, :func:`register`,
+  :func:`pallet_motion` (:func:`extract`).
+
+A malformed cloud or state raises :class:`MalformedInput`; a bad frame gives
+``TrackingEstimate.invalid(reason)``.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from .frame import Frame
 from .steps import (
     DOF_NAMES,
     DenoiseParams,
+    MalformedInput,
+    MalformedInputType,
     PalletMotion,
     Reference,
     Registration,
@@ -25,7 +31,9 @@ from .steps import (
     downsample,
     extract,
     finite_points,
+    pallet_motion,
     predict,
+    predict_pallet,
     register,
     sample_crop,
 )
@@ -43,6 +51,8 @@ __all__ = [
     "tracker_kwargs",
     "DOF_NAMES",
     "DenoiseParams",
+    "MalformedInput",
+    "MalformedInputType",
     "PalletMotion",
     "Reference",
     "Registration",
@@ -52,7 +62,9 @@ __all__ = [
     "downsample",
     "extract",
     "finite_points",
+    "pallet_motion",
     "predict",
+    "predict_pallet",
     "register",
     "sample_crop",
 ]

@@ -16,17 +16,12 @@ import numpy as np
 
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
 from .estimate import TrackingEstimate
-from .steps import (
-    DenoiseParams,
-    Reference,
-    Registration,
-    RegistrationParams,
-    as_points,
-    build_reference,
-    extract,
-    register,
-    _sample_crop,
-)
+from .extract import pallet_motion
+from .inputs import as_points, check_state
+from .prediction import predict_pallet
+from .reference import Reference, build_reference
+from .registration import Registration, RegistrationParams, register
+from .sampling import DenoiseParams, sample_crop_with_share
 
 __all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates"]
 
@@ -162,25 +157,19 @@ class PalletTracker:
         hi = np.array([hi[0] + m, hi[1] + m, max(hi[2], self.crop_settings.above_top) + m])
         return OrientedBox(se3.translation(*((lo + hi) / 2.0)), (hi - lo) / 2.0, "pallet")
 
-    @staticmethod
-    def _check_state(state: ForkState) -> None:
-        if not isinstance(state, ForkState):
-            raise TypeError(f"state: expected ForkState, got {type(state).__name__}")
-        if not state.is_finite():
-            raise ValueError(f"state: non-finite fork state {state}")
-
     # ------------------------------------------------------------------ API
     def start(self, points_C: np.ndarray, state: ForkState) -> None:
         """Keep the pallet in this frame as the reference (pallet assumed flat on the fork).
 
         Raises :class:`TooFewPoints` if the box holds fewer than ``gates.min_points`` valid
-        points, ``TypeError``/``ValueError`` for a malformed cloud or state.
+        points, :class:`~palletrack.tracking.MalformedInput` (a ``ValueError``; a
+        ``TypeError`` too for a wrong type or dtype) for a malformed cloud or state.
         """
         as_points(points_C)
-        self._check_state(state)
+        check_state(state)
         self.reset()
         kin = self.kinematics
-        points_C0, _ = _sample_crop(
+        points_C0, _ = sample_crop_with_share(
             points_C, self.start_box_C(state), self.camera, self.num_points, self._rng, self.crop_settings.denoise, 4.0
         )
         if points_C0.shape[0] < self.gates.min_points:
@@ -197,15 +186,16 @@ class PalletTracker:
 
         Never raises for bad data (an empty crop, NaNs only, a pallet out of view, a
         diverged or poor fit): those give ``valid=False`` with a ``reason``. Raises
-        :class:`TrackerNotStarted` before ``start`` and ``TypeError``/``ValueError`` for a
-        malformed cloud or state.
+        :class:`TrackerNotStarted` before ``start`` and
+        :class:`~palletrack.tracking.MalformedInput` for a malformed cloud or state; any
+        other exception is a bug, never a bad frame.
         """
         t0 = time.perf_counter()
         as_points(points_C)
-        self._check_state(state)
-        self.reference  # raises before start
+        check_state(state)
+        ref = self.reference  # raises before start
         T_C_fork = self.kinematics.T_C_fork(state)
-        T_C_P_pred = T_C_fork @ self._T_fork_pallet
+        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state))
         guesses = []
         if self.warm_start and self._T_fork_P_last is not None:
             guesses.append(T_C_fork @ self._T_fork_P_last)
@@ -224,7 +214,7 @@ class PalletTracker:
     def _measure(self, points_C: np.ndarray, T_C_P_guess: np.ndarray) -> np.ndarray:
         # Draw about 1.3x as many pixels as the last frame's share of in-box pixels needs.
         oversample = float(np.clip(1.3 / max(self._inside_fraction, 1e-3), 1.5, 50.0))
-        points, fraction = _sample_crop(
+        points, fraction = sample_crop_with_share(
             points_C,
             self.track_box_C(T_C_P_guess),
             self.camera,
@@ -299,7 +289,7 @@ class PalletTracker:
             )
         if reg.fitness < gates.min_fitness:
             return TrackingEstimate.invalid(f"fitness {reg.fitness:.2f} below the floor {gates.min_fitness:.2f}", **numbers)
-        motion = extract(T_C_correction, self.kinematics.T_o_rgbd(state), T_C_fork, self._T_fork_pallet, self._pallet_pitch0)
+        motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._T_fork_pallet, self._pallet_pitch0)
         return TrackingEstimate(
             valid=True,
             relative_tilt=motion.relative_tilt,
