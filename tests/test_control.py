@@ -384,3 +384,10 @@ def test_a_tracker_bug_is_not_turned_into_a_bad_frame():
     ctl.step(0.0, state(), CAM(0.0))
     with pytest.raises(KeyError):
         ctl.step(0.02, state(), CAM(0.02))
+
+
+def test_every_controller_key_reaches_the_params():
+    cfg = load_config(overrides=["controller.max_frame_age_s=0.31", "controller.align_timeout_s=7.5",
+                                 "controller.limit_switch_debounce_s=0.07", "controller.withdraw_drag_halt_m=0.002"])
+    p = ControllerParams.from_config(cfg.controller)
+    assert (p.max_frame_age, p.align_timeout, p.switch_debounce, p.withdraw_drag_halt) == (0.31, 7.5, 0.07, 0.002)
