@@ -26,7 +26,8 @@ class TrackingEstimate:
       about 0 while carried, grows once the pallet rests and the fork keeps going down.
     - ``relative_roll``: pallet roll relative to the fork.
     - ``T_C_correction``: 4x4 rigid motion in the (current) camera frame that takes the
-      predicted (fork-carried) pallet onto the measured one; close to identity while carried.
+      predicted pallet onto the measured one: the fork-carried pose, or the prior given to
+      ``update`` (``prior_T_o_pallet``); close to identity while the prediction holds.
     - ``fitness``: share of the measured points that lie near the registered reference;
       ``inlier_rmse``: their RMS point-to-plane distance (m).
     - ``iterations``/``converged``: of the registration; ``num_reference``/``num_measured``:
@@ -36,7 +37,7 @@ class TrackingEstimate:
       eigenvalues say how well each direction was observed (see the README, "Tracker").
       NaN when no registration ran.
     - ``T_o_pallet``: the estimated pallet pose (top-surface centre) in o at the frame's
-      fork state; NaN when invalid.
+      fork state; always filled when valid, NaN when invalid.
     """
 
     valid: bool

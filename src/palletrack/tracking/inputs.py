@@ -11,9 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics import CameraIntrinsics, ForkState
+from ..kinematics import CameraIntrinsics, ForkState, se3
 
-__all__ = ["MalformedInput", "MalformedInputType", "as_points", "check_state", "finite_points", "is_organized_for"]
+__all__ = [
+    "MalformedInput",
+    "MalformedInputType",
+    "as_points",
+    "check_pose",
+    "check_state",
+    "finite_points",
+    "is_organized_for",
+]
 
 
 class MalformedInput(ValueError):
@@ -42,6 +50,17 @@ def check_state(state: ForkState, name: str = "state") -> ForkState:
     if not state.is_finite():
         raise MalformedInput(f"{name}: non-finite fork state {state}")
     return state
+
+
+def check_pose(T: np.ndarray, name: str) -> np.ndarray:
+    """Check a 4x4 rigid transform handed to the tracker (:func:`se3.check_transform`);
+    return it as float64."""
+    if not isinstance(T, np.ndarray):
+        raise MalformedInputType(f"{name}: expected a 4x4 numpy array, got {type(T).__name__}")
+    try:
+        return se3.check_transform(T, name)
+    except ValueError as exc:
+        raise MalformedInput(str(exc)) from exc
 
 
 def finite_points(points_C: np.ndarray) -> np.ndarray:

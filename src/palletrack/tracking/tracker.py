@@ -17,7 +17,7 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
 from .estimate import TrackingEstimate
 from .extract import pallet_motion
-from .inputs import as_points, check_state
+from .inputs import as_points, check_pose, check_state
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams, register
@@ -181,8 +181,19 @@ class PalletTracker:
         self._state0 = state
         self._pallet_pitch0 = se3.pitch(kin.T_o_pallet(state))
 
-    def update(self, points_C: np.ndarray, state: ForkState) -> TrackingEstimate:
-        """Estimate the pallet's tilt and height relative to the fork in this frame.
+    def update(
+        self, points_C: np.ndarray, state: ForkState, *, prior_T_o_pallet: np.ndarray | None = None
+    ) -> TrackingEstimate:
+        """Estimate the pallet's pose, and its tilt and height relative to the fork, in this frame.
+
+        The prediction (where the crop is placed and registration starts, and what the
+        locked degrees of freedom are held to) is the pallet carried by the fork since
+        ``start``; with ``prior_T_o_pallet`` (4x4, the pallet's pose in frame o of
+        ``state``) it is that pose instead: a pallet resting on the surface while the fork
+        withdraws, its pose at the start of withdrawal re-expressed in the current o through
+        the odometry. ``relative_tilt``, ``height_offset`` and ``relative_roll`` are always
+        relative to the current fork; ``T_o_pallet`` is the estimated pose, to compare with
+        the prior (drag, odometry errors).
 
         Never raises for bad data (an empty crop, NaNs only, a pallet out of view, a
         diverged or poor fit): those give ``valid=False`` with a ``reason``. Raises
@@ -193,11 +204,14 @@ class PalletTracker:
         t0 = time.perf_counter()
         as_points(points_C)
         check_state(state)
+        if prior_T_o_pallet is not None:
+            prior_T_o_pallet = check_pose(prior_T_o_pallet, "prior_T_o_pallet")
         ref = self.reference  # raises before start
         T_C_fork = self.kinematics.T_C_fork(state)
-        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state))
+        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior_T_o_pallet)
+        carried = prior_T_o_pallet is None
         guesses = []
-        if self.warm_start and self._T_fork_P_last is not None:
+        if carried and self.warm_start and self._T_fork_P_last is not None:
             guesses.append(T_C_fork @ self._T_fork_P_last)
         guesses.append(T_C_P_pred)
         estimate = None
@@ -206,7 +220,7 @@ class PalletTracker:
             if estimate.valid:
                 break
         assert estimate is not None
-        if estimate.valid:
+        if estimate.valid and carried:  # the warm start follows the pallet on the fork
             self._T_fork_P_last = se3.invert(T_C_fork) @ estimate.T_C_correction @ T_C_P_pred
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
