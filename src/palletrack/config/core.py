@@ -22,6 +22,7 @@ __all__ = [
     "PalletConfig",
     "TrackerConfig",
     "ControllerConfig",
+    "FastModeConfig",
 ]
 
 
@@ -176,6 +177,23 @@ class TrackerConfig(ConfigModel):
         return math.radians(self.max_correction_deg)
 
 
+class FastModeConfig(ConfigModel):
+    """``controller.mode: fast`` (camera-rate tracking; ``palletrack.control.fast``)."""
+
+    lower_speed_m_s: float = PosFloat  # while the pallet is carried well above the surface
+    slow_clearance_m: float = PosFloat  # measured clearance below this: the paper's lowering speed
+    withdraw_speed_m_s: float = PosFloat  # after the first withdraw_slow_distance_m, with fresh tracking
+    withdraw_slow_distance_m: float = NonNegFloat  # withdrawn at the paper's speed first (where drag starts)
+    pretilt: bool = True  # tilt the fork to the measured surface during the descent
+    surface_max_age_s: float = PosFloat  # a surface measurement older than this is not used
+    # near and at contact: lower_speed_m_s scaled by tracking rate / 5 Hz (the paper's mm per
+    # estimate), at most this
+    contact_speed_max_m_s: float = PosFloat
+    # fast withdrawal: at most this far per tracking estimate (how far a starting drag can go
+    # unseen), at most withdraw_speed_m_s
+    withdraw_per_frame_m: float = PosFloat
+
+
 class ControllerConfig(ConfigModel):
     """Controller settings (``palletrack.control``). Cross-checks against the camera and the
     simulator (speeds, timeouts vs camera period) live in :mod:`palletrack.config.tree`."""
@@ -212,6 +230,16 @@ class ControllerConfig(ConfigModel):
     withdraw_drag_halt_m: float = PosFloat  # tracking sees the pallet follow the fork by more than this: halt
     withdraw_odometry_disagreement_m: float = PosFloat  # pallet's apparent motion vs odometry: halt beyond this
     state_history_s: float = PosFloat  # truck states kept to interpolate the state at a frame's stamp
+    mode: Literal["paper", "fast"] = "paper"
+    fast: FastModeConfig
+
+    @model_validator(mode="after")
+    def _fast(self) -> "ControllerConfig":
+        if self.fast.lower_speed_m_s < self.lower_speed_m_s:
+            raise ValueError("fast.lower_speed_m_s: must be >= lower_speed_m_s")
+        if self.fast.withdraw_speed_m_s < self.withdraw_speed_m_s:
+            raise ValueError("fast.withdraw_speed_m_s: must be >= withdraw_speed_m_s")
+        return self
 
     @property
     def tilt_threshold(self) -> float:

@@ -66,6 +66,16 @@ def _controller_problems(cfg: Config) -> list[str]:
             f"controller.withdraw_speed_m_s: {c.withdraw_speed_m_s:g} m/s exceeds sim.drive.max_speed_m_s "
             f"({s.drive.max_speed_m_s:g} m/s)"
         )
+    if c.fast.withdraw_speed_m_s > s.drive.max_speed_m_s:
+        problems.append(
+            f"controller.fast.withdraw_speed_m_s: {c.fast.withdraw_speed_m_s:g} m/s exceeds sim.drive.max_speed_m_s "
+            f"({s.drive.max_speed_m_s:g} m/s)"
+        )
+    if c.fast.lower_speed_m_s > s.lift.max_speed_m_s:
+        problems.append(
+            f"controller.fast.lower_speed_m_s: {c.fast.lower_speed_m_s:g} m/s exceeds sim.lift.max_speed_m_s "
+            f"({s.lift.max_speed_m_s:g} m/s)"
+        )
     if c.camera_timeout_s <= 2.0 * period:
         problems.append(
             f"controller.camera_timeout_s: {c.camera_timeout_s:g} s must exceed two camera periods "

@@ -101,6 +101,16 @@ controller:
   withdraw_drag_halt_m: 0.003   # tracking sees the pallet follow the fork by more than this while withdrawing: halt
   withdraw_odometry_disagreement_m: 0.03  # the pallet's apparent motion and odometry differ by more: halt
   state_history_s: 1.0          # truck states kept to interpolate the state at a frame's stamp
+  mode: paper                   # paper | fast (camera-rate tracking: faster descent and withdrawal)
+  fast:
+    lower_speed_m_s: 0.15       # while the pallet is carried well above the surface
+    slow_clearance_m: 0.08      # measured pallet-surface clearance below this: lower_speed_m_s
+    withdraw_speed_m_s: 0.40    # at most, after the first withdraw_slow_distance_m, while tracking is fresh
+    withdraw_slow_distance_m: 0.05  # withdrawn at withdraw_speed_m_s first: a drag starts there
+    pretilt: true               # tilt the fork to the measured surface during the descent
+    surface_max_age_s: 0.3      # an older surface measurement is not used
+    contact_speed_max_m_s: 0.10 # near contact: lower_speed_m_s x (tracking Hz / 5 Hz), at most this
+    withdraw_per_frame_m: 0.015 # fast withdrawal: at most this far per tracking estimate
 
 sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"
   physics_hz: 600               # physics step 1/600 s: 50 Hz control and 5/10/15/30 Hz camera divide it
@@ -217,7 +227,7 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     tilt_deg: 0.0
     reach_m: 0.10
     chassis_x_m: 0.0
-  tracker_latency_s: null       # estimate available this long after its frame (sim time); null = measured compute time
+  tracker_latency_s: 0.03       # estimate ready this long after its frame (sim time; ~3x the tracker's median here); null = the measured compute time (then results depend on the machine's load)
   faults:                       # injected by the simulator, all off; times are sim seconds from the run's start
     odometry_freeze_at_s: null  # reported odometry stops changing from this time
     odometry_scale: 1.0         # reported travel = true travel * scale

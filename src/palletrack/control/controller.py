@@ -38,6 +38,7 @@ import numpy as np
 from ..kinematics import ForkState, TruckKinematics
 from ..tracking.estimate import TrackingEstimate
 from ..tracking.frame import Frame
+from ..tracking.surface import SurfaceEstimate, estimate_surface
 from .command import ForkCommand, Phase
 from .history import StateHistory
 from .inputs import InputGate, SwitchDebouncer, malformed_frame
@@ -92,6 +93,13 @@ class _Memory:
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
     withdrawal: WithdrawalMonitor | None = None
+    withdraw_ok_stamp: float = -math.inf  # frame stamp of the newest estimate that passed the withdrawal check
+    touched: bool = False  # fast mode: the pallet has met the surface (switch or tracker)
+    surface: SurfaceEstimate | None = None  # fast mode: newest valid landing-surface measurement
+    surface_stamp: float = -math.inf
+    surface_height: float = math.nan  # fork height at that frame
+    rate_hz: float = 0.0  # tracking rate: smoothed 1 / interval between valid estimates' frames
+    rate_stamp: float = -math.inf
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
@@ -266,17 +274,27 @@ class UnloadController:
             self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
             return None
         m.last_frame_rx = now
+        extra = self._surface_job(frame, state)
         if not m.start_submitted:
             if self.phase is Phase.WITHDRAWING:
                 return None  # nothing to compare with
             m.start_submitted = True
-            self.runner.submit(TrackingJob(frame, state, "start"), now)
+            self.runner.submit(TrackingJob(frame, state, "start", extra=extra), now)
             return None
         prior = m.withdrawal.prior(state.odometry) if m.withdrawal is not None else None
         if self.phase is Phase.WITHDRAWING and prior is None:
             return None
-        self.runner.submit(TrackingJob(frame, state, "update", prior), now)
+        self.runner.submit(TrackingJob(frame, state, "update", prior, extra), now)
         return None
+
+    def _surface_job(self, frame: Frame, state: ForkState):
+        """Fast mode, pallet still carried: measure the landing surface on this frame too."""
+        if self.params.mode != "fast" or self.phase is not Phase.LOWERING or self.mem.touched:
+            return None
+        kin = self.kin
+        pg = kin.pallet
+        T_o_C, T_o_pallet = kin.T_o_rgbd(state), kin.T_o_pallet(state)
+        return lambda: estimate_surface(frame.points_C, T_o_C, T_o_pallet, (pg.length, pg.width, pg.height))
 
     # --- tracking -----------------------------------------------------------------------
     def _tracking_needed(self) -> bool:
@@ -287,6 +305,8 @@ class UnloadController:
     def _on_result(self, info: StepInfo, now: float, r: TrackingResult) -> ForkCommand | None:
         m, p = self.mem, self.params
         job = r.job
+        if isinstance(r.extra, SurfaceEstimate) and r.extra.valid and r.frame_stamp > m.surface_stamp:
+            m.surface, m.surface_stamp, m.surface_height = r.extra, r.frame_stamp, job.state.fork_height
         if job.kind == "start":
             if r.error is not None:
                 if self.needs_tracking:
@@ -312,9 +332,17 @@ class UnloadController:
                 return self._halt(info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {why})")
             return None
         m.invalid_frames = 0
+        if r.frame_stamp > m.rate_stamp:
+            if math.isfinite(m.rate_stamp):
+                hz = 1.0 / (r.frame_stamp - m.rate_stamp)
+                m.rate_hz = hz if m.rate_hz == 0.0 else 0.7 * m.rate_hz + 0.3 * hz
+            m.rate_stamp = r.frame_stamp
         if withdrawing_job:
             reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet) if self.needs_tracking else None
-            return self._halt(info, f"withdrawal: {reason}") if reason else None
+            if reason:
+                return self._halt(info, f"withdrawal: {reason}")
+            m.withdraw_ok_stamp = max(m.withdraw_ok_stamp, r.frame_stamp)
+            return None
         m.estimate, m.estimate_stamp, m.estimate_state = est, r.frame_stamp, job.state
         if not self.needs_tracking:
             return None
@@ -326,6 +354,9 @@ class UnloadController:
             )
         s = job.state  # the fork as it was when the frame was taken
         within = abs(est.relative_tilt) <= p.tilt_threshold
+        if not m.touched and (not within or est.height_offset > p.witness_release):
+            m.touched = True
+            self._event(now, "touchdown seen by the tracker")
         if self.adjusts_tilt and not within:
             needed = s.tilt + est.relative_tilt
             lo, hi = self._tilt_lo - p.tilt_threshold, self._tilt_hi + p.tilt_threshold
@@ -379,16 +410,40 @@ class UnloadController:
                 return halted
         else:
             m.witness_since = None
+            m.touched = True
             if m.release_height is None:
                 m.release_height = s.fork_height
                 self._event(now, f"limit switch off at fork height {s.fork_height:.3f} m")
             if m.release_height - s.fork_height >= p.release_extra_descent:
                 self._set_phase(info, Phase.ALIGNING, now)
                 return self._aligning(info, now, s)
-        lift = -p.lower_speed
+        lift = -self._descent_speed(now, s)
         if p.alternate_tilt_and_height and abs(m.tilt_reference - s.tilt) > p.tilt_settle:
             lift = 0.0
         return self._command(info, lift, 0.0)
+
+    def _descent_speed(self, now: float, s: ForkState) -> float:
+        """The paper's constant speed; in fast mode faster while a fresh surface measurement
+        says the carried pallet is well clear of it (and the fork pre-tilts to it)."""
+        m, p = self.mem, self.params
+        if p.mode != "fast":
+            return p.lower_speed
+        # the paper moves 10 mm per estimate (0.05 m/s at 5 Hz): keep that per estimate
+        contact = float(np.clip(p.lower_speed * self._rate_now(now) / 5.0, p.lower_speed, p.fast_contact_speed_max))
+        if m.touched or m.surface is None or now - m.surface_stamp > p.surface_max_age:
+            return contact
+        if p.fast_pretilt and self.adjusts_tilt:
+            m.tilt_reference = float(np.clip(m.surface.pitch, self._tilt_lo, self._tilt_hi))
+        # clearance now = measured at the frame minus the descent since, minus what the lift
+        # travels before a slower command takes hold (its lag, ~0.3 s, and one more frame)
+        clearance = m.surface.clearance - (m.surface_height - s.fork_height)
+        margin = p.fast_lower_speed * (now - m.surface_stamp)
+        return p.fast_lower_speed if clearance - margin > p.fast_slow_clearance else contact
+
+    def _rate_now(self, now: float) -> float:
+        """The tracking rate, counted as 0 once the newest estimate is older than allowed."""
+        m = self.mem
+        return m.rate_hz if now - m.rate_stamp <= self.params.max_frame_age else 0.0
 
     def _witness(self, info: StepInfo, now: float) -> ForkCommand | None:
         """Second witness of unloading: the tracker's height offset against the limit switch."""
@@ -464,12 +519,25 @@ class UnloadController:
         if withdrawn >= wd.done_distance:
             self._set_phase(info, Phase.DONE, now)
             return self._hold(info)
-        reason = wd.check_state(now, s)
+        speed = self._withdraw_speed(now, withdrawn)
+        reason = wd.check_state(now, s, speed)
         if reason is not None:
             return self._halt(info, f"withdrawal: {reason}")
         # P + feed-forward along the line: moving back by w raises the heel by w*tan(tilt0)
-        lift = p.withdraw_kp * err + p.withdraw_speed * math.tan(wd.tilt0)
-        return self._command(info, lift, -p.withdraw_speed)
+        lift = p.withdraw_kp * err + speed * math.tan(wd.tilt0)
+        return self._command(info, lift, -speed)
+
+    def _withdraw_speed(self, now: float, withdrawn: float) -> float:
+        """The paper's constant speed; in fast mode faster past the first few centimetres
+        (where a drag would start), while the pallet is watched at camera rate."""
+        m, p = self.mem, self.params
+        if p.mode != "fast" or not self.needs_tracking or m.withdrawal.anchor is None:
+            return p.withdraw_speed
+        fresh = now - m.withdraw_ok_stamp <= p.max_frame_age
+        if withdrawn < p.fast_withdraw_slow_distance or not fresh:
+            return p.withdraw_speed
+        per_frame = p.fast_withdraw_per_frame * self._rate_now(now)
+        return float(np.clip(per_frame, p.withdraw_speed, p.fast_withdraw_speed))
 
     # --- helpers ------------------------------------------------------------------------
     def _command(self, info: StepInfo, lift: float, drive: float) -> ForkCommand:

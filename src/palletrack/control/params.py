@@ -44,6 +44,20 @@ class ControllerParams:
     odometry_speed_tolerance: float = 0.5
     withdraw_drag_halt: float = 0.003
     withdraw_odometry_disagreement: float = 0.03
+    # mode "fast" (camera-rate tracking): see palletrack.control.fast
+    mode: str = "paper"
+    fast_lower_speed: float = 0.15
+    fast_slow_clearance: float = 0.08
+    fast_withdraw_speed: float = 0.30
+    fast_withdraw_slow_distance: float = 0.05
+    fast_pretilt: bool = True
+    surface_max_age: float = 0.3
+    fast_contact_speed_max: float = 0.10
+    fast_withdraw_per_frame: float = 0.015
+
+    def __post_init__(self):
+        if self.mode not in ("paper", "fast"):
+            raise ValueError(f"mode must be 'paper' or 'fast', got {self.mode!r}")
 
     @classmethod
     def from_config(cls, c) -> "ControllerParams":
@@ -78,4 +92,13 @@ class ControllerParams:
             odometry_speed_tolerance=c.odometry_speed_tolerance,
             withdraw_drag_halt=c.withdraw_drag_halt_m,
             withdraw_odometry_disagreement=c.withdraw_odometry_disagreement_m,
+            mode=c.mode,
+            fast_lower_speed=c.fast.lower_speed_m_s,
+            fast_slow_clearance=c.fast.slow_clearance_m,
+            fast_withdraw_speed=c.fast.withdraw_speed_m_s,
+            fast_withdraw_slow_distance=c.fast.withdraw_slow_distance_m,
+            fast_pretilt=c.fast.pretilt,
+            surface_max_age=c.fast.surface_max_age_s,
+            fast_contact_speed_max=c.fast.contact_speed_max_m_s,
+            fast_withdraw_per_frame=c.fast.withdraw_per_frame_m,
         )

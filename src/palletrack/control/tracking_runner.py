@@ -51,13 +51,16 @@ class TrackingJob:
     """One frame to track: ``kind`` "start" keeps it as the reference, "update" estimates.
 
     ``state`` is the fork state at ``frame.stamp``; ``prior_T_o_pallet`` (update only) the
-    predicted pallet pose in o when the pallet no longer rides on the fork.
+    predicted pallet pose in o when the pallet no longer rides on the fork; ``extra``: more
+    work on the same frame, run after the tracker (e.g. measuring the landing surface), its
+    return value in :attr:`TrackingResult.extra`.
     """
 
     frame: Frame
     state: ForkState
     kind: str = "update"
     prior_T_o_pallet: np.ndarray | None = None
+    extra: Callable[[], object] | None = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,7 @@ class TrackingResult:
     error: str | None
     ready_at: float
     compute_s: float
+    extra: object | None = None
 
     @property
     def frame_stamp(self) -> float:
@@ -94,23 +98,25 @@ def _supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
     return job
 
 
-def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float]:
-    """Run one job; returns (estimate, error, started, compute seconds)."""
+def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object]:
+    """Run one job; returns (estimate, error, started, compute seconds, extra)."""
     t0 = time.perf_counter()
     f = job.frame
+    est, err = None, None
     if job.kind == "start":
         try:
             tracker.start(f.points_C, job.state)
+            started = True
         except ValueError as exc:  # too few points in the pallet's box, a bad first frame
-            return None, f"tracking could not start: {exc}", False, time.perf_counter() - t0
-        return None, None, True, time.perf_counter() - t0
-    if not started:
-        return None, "tracking not started", False, 0.0
-    if job.prior_T_o_pallet is None:
+            err, started = f"tracking could not start: {exc}", False
+    elif not started:
+        err = "tracking not started"
+    elif job.prior_T_o_pallet is None:
         est = tracker.update(f.points_C, job.state)
     else:
         est = tracker.update(f.points_C, job.state, prior_T_o_pallet=job.prior_T_o_pallet)
-    return est, None, True, time.perf_counter() - t0
+    extra = job.extra() if job.extra is not None and err is None else None
+    return est, err, started, time.perf_counter() - t0, extra
 
 
 class ScheduledRunner:
@@ -128,10 +134,10 @@ class ScheduledRunner:
         self._pending: list[TrackingResult] = []
 
     def _begin(self, job: TrackingJob, t_begin: float) -> None:
-        est, err, self._started, compute = _run(self.tracker, job, self._started)
+        est, err, self._started, compute, extra = _run(self.tracker, job, self._started)
         latency = compute if self.latency_s is None else self.latency_s
         self._free_at = t_begin + latency
-        self._pending.append(TrackingResult(job, est, err, self._free_at, compute))
+        self._pending.append(TrackingResult(job, est, err, self._free_at, compute, extra))
 
     def submit(self, job: TrackingJob, now: float) -> None:
         self._advance(now)
@@ -182,14 +188,14 @@ class ThreadedRunner:
                     return
                 job, self._queued = self._queued, None
             try:
-                est, err, started, compute = _run(self.tracker, job, self._started)
+                est, err, started, compute, extra = _run(self.tracker, job, self._started)
             except BaseException as exc:  # re-raised in the control thread by poll()
                 with self._cv:
                     self._error = exc
                 return
             self._started = started
             with self._cv:
-                self._done.append(TrackingResult(job, est, err, self.clock(), compute))
+                self._done.append(TrackingResult(job, est, err, self.clock(), compute, extra))
 
     def submit(self, job: TrackingJob, now: float) -> None:
         with self._cv:

@@ -62,7 +62,7 @@ class WithdrawalMonitor:
         self.distance_bound = self.done_distance + p.withdraw_distance_tolerance
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
-        self._speed: deque[tuple[float, float]] = deque()
+        self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
 
     def withdrawn(self, s: ForkState) -> float:
         """Odometry travel backwards since the start (m)."""
@@ -71,8 +71,9 @@ class WithdrawalMonitor:
     def target_height(self, withdrawn: float) -> float:
         return self.h0 + max(withdrawn, 0.0) * math.tan(self.tilt0)
 
-    def check_state(self, now: float, s: ForkState) -> str | None:
-        """A reason to halt from the truck state, or None."""
+    def check_state(self, now: float, s: ForkState, speed: float) -> str | None:
+        """A reason to halt from the truck state (``speed``: the reverse speed commanded
+        now, m/s), or None."""
         p = self.params
         w = self.withdrawn(s)
         if now - self.t0 > self.time_bound:
@@ -91,16 +92,17 @@ class WithdrawalMonitor:
             self._progress_ref = (now, w)
         elif now - t_ref > p.odometry_stall_timeout:
             return (
-                f"reverse commanded at {p.withdraw_speed:.2f} m/s but odometry moved {1000 * (w - w_ref):.1f} mm "
+                f"reverse commanded at {speed:.2f} m/s but odometry moved {1000 * (w - w_ref):.1f} mm "
                 f"in {now - t_ref:.2f} s (odometry frozen, or the truck is blocked)"
             )
         sp = self._speed
-        sp.append((now, w))
+        sp.append((now, w, speed))
         while sp and now - sp[0][0] > _SPEED_WINDOW:
             sp.popleft()
         if len(sp) >= 2 and sp[-1][0] - sp[0][0] >= 0.75 * _SPEED_WINDOW:
             rate = (sp[-1][1] - sp[0][1]) / (sp[-1][0] - sp[0][0])
-            limit = (1.0 + p.odometry_speed_tolerance) * p.withdraw_speed
+            # the drive lags its command: judge against the fastest command in the window
+            limit = (1.0 + p.odometry_speed_tolerance) * max(v for _, _, v in sp)
             if rate > limit:
                 return f"odometry advancing at {rate:.3f} m/s, faster than the drive can go ({limit:.3f} m/s)"
         return None
