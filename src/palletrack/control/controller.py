@@ -289,7 +289,7 @@ class UnloadController:
 
     def _surface_job(self, frame: Frame, state: ForkState):
         """Fast mode, pallet still carried: measure the landing surface on this frame too."""
-        if self.params.mode != "fast" or self.phase is not Phase.LOWERING or self.mem.touched:
+        if self.params.mode != "fast" or not self.needs_tracking or self.phase is not Phase.LOWERING or self.mem.touched:
             return None
         kin = self.kin
         pg = kin.pallet
@@ -426,7 +426,7 @@ class UnloadController:
         """The paper's constant speed; in fast mode faster while a fresh surface measurement
         says the carried pallet is well clear of it (and the fork pre-tilts to it)."""
         m, p = self.mem, self.params
-        if p.mode != "fast":
+        if p.mode != "fast" or not self.needs_tracking:  # the baseline keeps the paper's descent
             return p.lower_speed
         # the paper moves 10 mm per estimate (0.05 m/s at 5 Hz): keep that per estimate
         contact = float(np.clip(p.lower_speed * self._rate_now(now) / 5.0, p.lower_speed, p.fast_contact_speed_max))

@@ -1,0 +1,108 @@
+"""Unload time, paper mode at the paper's 5 Hz vs fast mode at camera rate (issue 12).
+
+Runs every scenario of the set twice side by side in the simulator -- ``controller.mode:
+paper`` with ``camera.rate_hz=5`` and ``controller.mode: fast`` with ``camera.rate_hz=30`` --
+plus fast mode at 15 and 10 Hz (``--rates``) to show how the gain depends on the tracking
+rate. Outcomes come from the simulator's truth (drag, tips out). Per run: unload time and
+its phases (lowering, aligning, withdrawal), drag, final true relative tilt. Prints a table
+and ends with one JSON line: ``median_speedup`` (paper time / fast time at 30 Hz),
+``min_speedup``, ``drags_fast``, ``drags_paper``, ``unsafe_fast``, the speedup per rate.
+
+    .venv/bin/python bench/unload.py [--scenarios ...] [--seeds 0 1] [--rates 30 15 10] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+PAPER = [f"paper-sim-{i}" for i in range(1, 5)] + [f"paper-truck-{i}" for i in range(1, 5)]
+EXTRA = ["flat-carton", "up-5deg-carton", "bed-down-cage"]
+PHASES = ("lowering", "aligning", "withdrawing")
+
+
+def phase_times(events, t_end):
+    """Seconds spent in each phase, from the controller's (t, event) log."""
+    marks = [(t, e) for t, e in events if e in PHASES + ("done",) or e.startswith("halted")]
+    out = {p: 0.0 for p in PHASES}
+    for (t0, e0), (t1, _) in zip(marks, marks[1:] + [(t_end, "end")]):
+        if e0 in out:
+            out[e0] += t1 - t0
+    return out
+
+
+def one(job):
+    name, seed, mode, rate = job
+    from palletrack.config import load_config
+    from palletrack.experiments.runner import run_scenario
+
+    sets = [f"controller.mode={mode}", f"camera.rate_hz={rate}", "tracker.num_threads=1"]
+    r = run_scenario(load_config(), name, seed=seed, extra_overrides=sets).record
+    t_end = r.unload_time_s if r.unload_time_s is not None else r.sim_time_s
+    return {
+        "scenario": name, "seed": seed, "mode": mode, "rate_hz": rate, "controller": r.controller,
+        "outcome": r.outcome, "halt_reason": r.halt_reason, "unload_s": r.unload_time_s, "drag_mm": r.drag_mm,
+        "final_true_rel_deg": r.final_true_relative_tilt_deg, "phases": phase_times(r.events, t_end),
+        "wall_s": r.wall_time_s,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", nargs="*", default=PAPER + EXTRA)
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0])
+    ap.add_argument("--rates", nargs="*", type=float, default=[30.0, 15.0, 10.0])
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    jobs = []
+    for name in a.scenarios:
+        for seed in a.seeds:
+            jobs.append((name, seed, "paper", 5.0))
+            jobs += [(name, seed, "fast", r) for r in a.rates]
+    with ProcessPoolExecutor(a.workers) as ex:
+        rows = list(ex.map(one, jobs))
+    key = lambda r: (r["scenario"], r["seed"])  # noqa: E731
+    paper = {key(r): r for r in rows if r["mode"] == "paper"}
+    print(f"{'scenario':<15} {'seed':>4} {'mode':<5} {'Hz':>4} {'outcome':<10} {'unload s':>8} {'lower':>6} "
+          f"{'align':>6} {'withdr':>6} {'drag mm':>7} {'rel°':>6} {'speedup':>7}")
+    speedups: dict[float, list[float]] = {r: [] for r in a.rates}
+    for r in rows:
+        p = paper[key(r)]
+        sp = None
+        if r["mode"] == "fast" and r["unload_s"] and p["unload_s"] and r["controller"] == "proposed":
+            sp = p["unload_s"] / r["unload_s"]
+            speedups[r["rate_hz"]].append(sp)
+        ph = r["phases"]
+        print(f"{r['scenario']:<15} {r['seed']:>4} {r['mode']:<5} {r['rate_hz']:>4.0f} {r['outcome']:<10} "
+              f"{r['unload_s'] if r['unload_s'] is not None else float('nan'):>8.2f} {ph['lowering']:>6.2f} "
+              f"{ph['aligning']:>6.2f} {ph['withdrawing']:>6.2f} {r['drag_mm']:>7.1f} {r['final_true_rel_deg']:>6.2f} "
+              f"{'' if sp is None else f'{sp:7.2f}'}")
+    for r in rows:
+        if r["halt_reason"]:
+            print(f"  {r['scenario']} seed {r['seed']} {r['mode']} {r['rate_hz']:.0f} Hz: {r['outcome']}: {r['halt_reason']}")
+    top = max(a.rates)
+    fast_top = [r for r in rows if r["mode"] == "fast" and r["rate_hz"] == top and r["controller"] == "proposed"]
+    s = speedups[top]
+    summary = {
+        "median_speedup": round(statistics.median(s), 3) if s else None,
+        "min_speedup": round(min(s), 3) if s else None,
+        "speedup_median_by_rate_hz": {f"{k:g}": (round(statistics.median(v), 3) if v else None) for k, v in speedups.items()},
+        "drags_fast": sum(r["outcome"] == "dragged" for r in rows if r["mode"] == "fast" and r["controller"] == "proposed"),
+        "drags_paper": sum(r["outcome"] == "dragged" for r in rows if r["mode"] == "paper" and r["controller"] == "proposed"),
+        "unsafe_fast": sum(r["outcome"] == "unsafe" for r in rows if r["mode"] == "fast"),
+        "max_abs_final_rel_deg_fast": round(max(abs(r["final_true_rel_deg"]) for r in fast_top), 3) if fast_top else None,
+        "baselines": {f"{r['scenario']}/{r['mode']}/{r['rate_hz']:g}": r["outcome"] for r in rows if r["controller"] == "none"},
+        "runs": len(rows),
+        "fast_rate_hz": top,
+    }
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
