@@ -8,7 +8,8 @@
   if given, else the source of the last valid command.
 
 Neither blocks: call ``poll()`` from your own loop, or wait on ``fileno()`` with
-``select``. Every packet is stamped when it is read; bad packets are counted by reason in
+``select``. ``poll()`` reads at most ``max_packets_per_poll`` datagrams, so a flood cannot
+hold up the caller's loop; ``rcvbuf_bytes`` enlarges the socket's receive buffer. Every packet is stamped when it is read; bad packets are counted by reason in
 ``rejected`` and never raise out of ``poll()``. Both take a ``clock_ns`` (default
 ``time.monotonic_ns``) for sender times and receive stamps, so a simulated clock can drive
 them.
@@ -55,13 +56,17 @@ def parse_address(text: str | Address) -> Address:
 
 
 class _Endpoint:
-    def __init__(self, bind: str | Address, clock_ns: Callable[[], int], max_packets_per_poll: int):
+    def __init__(
+        self, bind: str | Address, clock_ns: Callable[[], int], max_packets_per_poll: int, rcvbuf_bytes: int | None
+    ):
         if max_packets_per_poll < 1:
             raise ValueError(f"max_packets_per_poll must be >= 1, got {max_packets_per_poll}")
         self.clock_ns = clock_ns
         self.max_packets_per_poll = max_packets_per_poll
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        if rcvbuf_bytes is not None:  # the kernel caps it at net.core.rmem_max
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
         self.sock.bind(parse_address(bind))
         self._seq = 0
 
@@ -111,8 +116,9 @@ class TruckLink(_Endpoint):
         resync_after_s: float | None = 0.5,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         max_packets_per_poll: int = 1024,
+        rcvbuf_bytes: int | None = None,
     ):
-        super().__init__(bind, clock_ns, max_packets_per_poll)
+        super().__init__(bind, clock_ns, max_packets_per_poll, rcvbuf_bytes)
         self.truck = parse_address(truck)
         self.receiver = Receiver(TruckState, resync_after_s=resync_after_s, source=self.truck)
         self.last_sent: ForkCommand | None = None
@@ -156,8 +162,9 @@ class CommandLink(_Endpoint):
         resync_after_s: float | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         max_packets_per_poll: int = 1024,
+        rcvbuf_bytes: int | None = None,
     ):
-        super().__init__(bind, clock_ns, max_packets_per_poll)
+        super().__init__(bind, clock_ns, max_packets_per_poll, rcvbuf_bytes)
         self.peer = parse_address(peer) if peer is not None else None
         self.gate = CommandGate(timeout_s)
         self.receiver = Receiver(
