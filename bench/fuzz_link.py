@@ -147,6 +147,17 @@ class Pacer:
             time.sleep(max(0.0, self.t - time.monotonic()))
 
 
+def stop_truck(proc, n: int, kinds: Counter, checks) -> dict:
+    """End the fake truck, read its report and judge it with ``checks(truck) -> dict``."""
+    proc.terminate()
+    code, truck = bench_link.truck_report(proc, timeout=10.0)
+    result = {"sent": n, "kinds": dict(kinds), "truck_exit_code": code, "truck": truck}
+    if truck is None:
+        return {**result, "checks": {"no_crash": False}}
+    rejected = sum(truck["rejected"].values())
+    return {**result, "checks": {"no_crash": True, "every_bad_packet_rejected": rejected == n, **checks(truck)}}
+
+
 def phase_alone(n: int, rng: random.Random, rate: float) -> dict:
     proc, address = bench_link.spawn_truck(seconds=3600)
     kinds: Counter[str] = Counter()
@@ -159,19 +170,14 @@ def phase_alone(n: int, rng: random.Random, rate: float) -> dict:
             kinds[kind] += 1
             pacer.tick()
     time.sleep(0.3)
-    proc.terminate()
-    code, truck = bench_link.truck_report(proc, timeout=10.0)
-    if truck is None:
-        return {"sent": n, "kinds": dict(kinds), "truck_exit_code": code, "truck": None, "checks": {"no_crash": False}}
-    rejected = sum(truck["rejected"].values())
-    checks = {
-        "no_crash": True,
-        "every_bad_packet_rejected": rejected == n,
-        "none_accepted": truck["commands_accepted"] == 0,
-        "never_armed": not truck["ever_armed"],
-        "never_moved": not truck["moved"] and truck["fork_height_change_m"] == 0.0,
-    }
-    return {"sent": n, "kinds": dict(kinds), "truck": truck, "checks": checks}
+    return stop_truck(
+        proc, n, kinds,
+        lambda truck: {
+            "none_accepted": truck["commands_accepted"] == 0,
+            "never_armed": not truck["ever_armed"],
+            "never_moved": not truck["moved"] and truck["fork_height_change_m"] == 0.0,
+        },
+    )  # fmt: skip
 
 
 def phase_live(n: int, rng: random.Random, rate: float) -> dict:
@@ -207,26 +213,15 @@ def phase_live(n: int, rng: random.Random, rate: float) -> dict:
     done.set()
     runner.join()
     time.sleep(0.1)
-    proc.terminate()
-    code, truck = bench_link.truck_report(proc, timeout=10.0)
     ctrl.close()
-    if truck is None:
-        return {"sent": n, "kinds": dict(kinds), "truck_exit_code": code, "truck": None, "checks": {"no_crash": False}}
-    rejected = sum(truck["rejected"].values())
-    checks = {
-        "no_crash": True,
-        "every_bad_packet_rejected": rejected == n,
-        "accepted_exactly_the_controllers_commands": truck["commands_accepted"] == ctrl.sent,
-        "controller_saw_no_bad_states": not ctrl.link.rejected,
-    }
-    return {
-        "sent": n,
-        "kinds": dict(kinds),
-        "controller_commands": ctrl.sent,
-        "controller_states": ctrl.states,
-        "truck": truck,
-        "checks": checks,
-    }
+    result = stop_truck(
+        proc, n, kinds,
+        lambda truck: {
+            "accepted_exactly_the_controllers_commands": truck["commands_accepted"] == ctrl.sent,
+            "controller_saw_no_bad_states": not ctrl.link.rejected,
+        },
+    )  # fmt: skip
+    return {**result, "controller_commands": ctrl.sent, "controller_states": ctrl.states}
 
 
 def main() -> int:
