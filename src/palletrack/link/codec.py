@@ -15,15 +15,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 
-from .messages import (
-    ForkCommand,
-    LinkPhase,
-    Message,
-    MessageType,
-    ProtocolError,
-    TruckState,
-    TruckStatus,
-)
+from .messages import ForkCommand, Message, MessageType, ProtocolError, TruckState
 
 __all__ = [
     "MAGIC",
@@ -105,6 +97,7 @@ _STRUCTS = {t: struct.Struct("<" + "".join(f.code for f in fields[:-1])) for t, 
 _HEAD = struct.Struct("<" + "".join(code for _, code in _HEADER))
 _CRC = struct.Struct("<I")
 _CLASSES: dict[MessageType, type] = {TruckState.TYPE: TruckState, ForkCommand.TYPE: ForkCommand}
+_TYPE_CODES = frozenset(int(t) for t in MessageType)
 
 
 def crc32(data: bytes) -> int:
@@ -139,7 +132,7 @@ def peek_type(data: bytes) -> MessageType:
         raise ProtocolError("magic", f"magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise ProtocolError("version", f"protocol version {version}, this side speaks {VERSION}")
-    if type_code not in MessageType._value2member_map_:
+    if type_code not in _TYPE_CODES:
         raise ProtocolError("type", f"unknown message type {type_code}")
     t = MessageType(type_code)
     if len(data) != SIZES[t]:
@@ -173,12 +166,10 @@ def decode(data: bytes) -> Message:
         reach, fork_height, tilt, odometry, status, limit_switch, _ = body
         return TruckState(
             seq=seq, sender_ns=sender_ns, reach=reach, fork_height=fork_height, tilt=tilt,
-            odometry=odometry, limit_switch=_flag("limit_switch", limit_switch), status=TruckStatus(status),
+            odometry=odometry, limit_switch=_flag("limit_switch", limit_switch), status=status,
         )  # fmt: skip
     lift, tilt_ref, drive, phase, stop, _ = body
-    if phase not in LinkPhase._value2member_map_:
-        raise ProtocolError("field", f"phase code {phase} is not a LinkPhase")
     return ForkCommand(
         seq=seq, sender_ns=sender_ns, lift_velocity=lift, tilt_reference=tilt_ref,
-        drive_velocity=drive, phase=LinkPhase(phase), stop=_flag("stop", stop),
+        drive_velocity=drive, phase=phase, stop=_flag("stop", stop),
     )  # fmt: skip

@@ -109,6 +109,9 @@ class LinkPhase(enum.IntEnum):
     HALTED = 5
 
 
+PHASE_CODES = frozenset(int(p) for p in LinkPhase)
+
+
 class MessageType(enum.IntEnum):
     """Wire code (u8) of the message type in the header."""
 
@@ -205,7 +208,7 @@ class ForkCommand(_Checked):
     def __post_init__(self) -> None:
         super().__post_init__()
         _check_bool("stop", self.stop)
-        if isinstance(self.phase, bool) or not isinstance(self.phase, int) or self.phase not in LinkPhase._value2member_map_:
+        if isinstance(self.phase, bool) or not isinstance(self.phase, int) or self.phase not in PHASE_CODES:
             raise ProtocolError("field", f"phase {self.phase!r} is not a LinkPhase")
         object.__setattr__(self, "phase", LinkPhase(self.phase))
 

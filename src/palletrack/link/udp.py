@@ -42,7 +42,7 @@ def parse_address(text: str | Address) -> Address:
         host, sep, port_text = text.rpartition(":")
         if not sep or not host or not port_text.isdigit():
             raise ValueError(f"address {text!r}: expected HOST:PORT")
-        host, port = host, int(port_text)
+        port = int(port_text)
     else:
         host, port = text
     if not 0 <= port <= 65535:
