@@ -403,3 +403,11 @@ def test_odometry_faster_than_the_drive_halts():
     r = run(ctl, world, tail=0.5)
     assert r.phases[-1] is Phase.HALTED and "faster than the drive" in ctl.halt_reason, ctl.events
     assert stopped_after(r, halt_time(ctl))
+
+
+def test_an_outside_halt_stops_for_good():
+    ctl, _ = make(FakeWorld(0.0))
+    ctl.step(0.0, state(0.0), None)
+    cmd = ctl.halt(0.02, "truck reports ESTOP")
+    assert cmd.phase is Phase.HALTED and cmd.lift_velocity == 0.0 and cmd.drive_velocity == 0.0
+    assert ctl.step(0.04, state(0.04), None).phase is Phase.HALTED and ctl.halt_reason == "truck reports ESTOP"

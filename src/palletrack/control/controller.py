@@ -212,6 +212,15 @@ class UnloadController:
             return self._withdrawing(info, now, s)
         raise AssertionError(f"unhandled phase {self.phase}")
 
+    def halt(self, now: float, reason: str) -> ForkCommand:
+        """Stop for a reason found outside the controller (a truck fault bit, Ctrl-C): zero
+        lift and drive, tilt held, and HALTED for good. Returns the stop command."""
+        info = StepInfo(t=now, phase=self.phase)
+        self.last_info = info
+        if self.phase in (Phase.HALTED, Phase.DONE):
+            return self._hold(info)
+        return self._halt(info, reason)
+
     def close(self) -> None:
         if self.runner is not None:
             self.runner.close()
