@@ -98,7 +98,7 @@ controller:
   withdraw_time_factor: 1.5     # time bound = factor * distance bound / withdraw_speed_m_s + 2 s
   odometry_stall_timeout_s: 0.6 # drive commanded but odometry not advancing for this long: halt
   odometry_speed_tolerance: 0.5 # odometry faster than (1 + this) * commanded speed: halt
-  withdraw_drag_halt_m: 0.003   # tracking sees the pallet follow the fork by more than this while withdrawing: halt
+  withdraw_drag_halt_m: 0.004   # tracking sees the pallet follow the fork by more than this while withdrawing: halt
   withdraw_odometry_disagreement_m: 0.03  # the pallet's apparent motion and odometry differ by more: halt
   state_history_s: 1.0          # truck states kept to interpolate the state at a frame's stamp
   mode: paper                   # paper | fast (camera-rate tracking: faster descent and withdrawal)

@@ -90,6 +90,7 @@ class _Memory:
     release_height: float | None = None
     align_since: float | None = None
     aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
+    aligned_poses: list[tuple[np.ndarray, float]] = field(default_factory=list)  # their (T_o_pallet, odometry)
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
     withdrawal: WithdrawalMonitor | None = None
@@ -382,9 +383,12 @@ class UnloadController:
         if self.phase is Phase.ALIGNING and within and r.frame_stamp >= (m.align_since or math.inf):
             if m.aligned and abs(m.aligned[-1] - s.fork_height) > p.stall_min_motion:
                 m.aligned.clear()
+                m.aligned_poses.clear()
             m.aligned.append(s.fork_height)
+            m.aligned_poses.append((est.T_o_pallet, s.odometry))
         else:
             m.aligned.clear()
+            m.aligned_poses.clear()
         return None
 
     def _fresh_estimate(self, now: float) -> TrackingEstimate | None:
@@ -479,6 +483,7 @@ class UnloadController:
         if m.align_since is None:
             m.align_since = now
             m.aligned.clear()
+            m.aligned_poses.clear()
         est = self._fresh_estimate(now)
         if (
             self.needs_tracking
@@ -512,7 +517,14 @@ class UnloadController:
     def _start_withdrawal(self, info: StepInfo, now: float, s: ForkState) -> None:
         m = self.mem
         anchor = None
-        if self.needs_tracking and m.estimate is not None and m.estimate_state is not None:
+        if self.needs_tracking and m.aligned_poses:
+            # the resting pallet as the aligned estimates saw it (the fork standing still):
+            # their mean position halves the anchor's noise for the drag check
+            T = np.array(m.aligned_poses[-1][0], dtype=float)
+            pos = np.array([P[:3, 3] + np.array([-(o - m.aligned_poses[-1][1]), 0.0, 0.0]) for P, o in m.aligned_poses])
+            T[:3, 3] = pos.mean(axis=0)
+            anchor = (T, m.aligned_poses[-1][1])
+        elif self.needs_tracking and m.estimate is not None and m.estimate_state is not None:
             anchor = (np.asarray(m.estimate.T_o_pallet, dtype=float), m.estimate_state.odometry)
         m.withdrawal = WithdrawalMonitor(self.params, self.insertion, now, s, anchor)
         m.tilt_reference = s.tilt

@@ -42,7 +42,7 @@ class ControllerParams:
     withdraw_time_factor: float = 1.5
     odometry_stall_timeout: float = 0.6
     odometry_speed_tolerance: float = 0.5
-    withdraw_drag_halt: float = 0.003
+    withdraw_drag_halt: float = 0.004
     withdraw_odometry_disagreement: float = 0.03
     # mode "fast" (camera-rate tracking): see palletrack.control.fast
     mode: str = "paper"

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 import numpy as np
 
 from ..config import Config, config_to_yaml
-from ..control.controller import make_controller
+from ..control import ScheduledRunner, make_controller
 from ..kinematics import make_kinematics
 from ..tracking import make_tracker
 from .estimates import EstimateLog, EstimateRecorder
@@ -66,7 +66,11 @@ def run_scenario(
     env = UnloadEnv(base_cfg, scenario, overrides=extra_overrides, seed=seed)
     cfg = env.cfg
     kin = make_kinematics(cfg)
-    ctl = make_controller(cfg, kind, tracker=make_tracker(cfg), kinematics=kin)
+    tracker = make_tracker(cfg)
+    # tracking runs off the control loop; its result is ready sim.tracker_latency_s after the
+    # frame (or the measured compute time when that is null) while the physics goes on
+    runner = ScheduledRunner(tracker, cfg.sim.tracker_latency_s)
+    ctl = make_controller(cfg, kind, tracker=tracker, kinematics=kin, runner=runner)
     recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
     wall0 = time.perf_counter()
     try:

@@ -209,11 +209,6 @@ class _Rows:
                          for s in self.state], dtype=np.float64)
 
 
-def _frame_for_controller(frame: Frame | None):
-    # TODO(lead): remove when the controller takes Frame
-    return None if frame is None else frame.points_C
-
-
 def run_episode(
     env: UnloadEnv,
     controller: Controller,
@@ -237,7 +232,7 @@ def run_episode(
     rows = _Rows()
     end_reason = "timeout"
     while True:
-        cmd = controller.step(obs.t, obs.state, _frame_for_controller(obs.frame))
+        cmd = controller.step(obs.t, obs.state, obs.frame)
         if not isinstance(cmd, ForkCommand):
             raise TypeError(f"controller returned {type(cmd).__name__}, not ForkCommand")
         rows.add(obs, cmd)
