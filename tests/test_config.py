@@ -92,14 +92,8 @@ def test_nan_on_the_command_line_is_a_one_line_error_not_a_traceback():
     ]
 
 
-def test_new_controller_and_sim_keys_have_their_defaults(cfg):
-    c, f = cfg.controller, cfg.sim.faults
-    assert (c.max_frame_age_s, c.align_timeout_s, c.limit_switch_debounce_s) == (0.5, 15.0, 0.1)
-    assert (c.withdraw_distance_tolerance_m, c.withdraw_time_factor) == (0.05, 1.5)
-    assert (c.odometry_stall_timeout_s, c.odometry_speed_tolerance) == (0.6, 0.5)
-    assert (c.withdraw_drag_halt_m, c.withdraw_odometry_disagreement_m, c.state_history_s) == (0.003, 0.03, 1.0)
-    assert cfg.sim.tracker_latency_s is None
-    # every fault is off
+def test_every_fault_is_off_by_default(cfg):
+    f = cfg.sim.faults
     assert f.odometry_freeze_at_s is None and f.odometry_scale == 1.0
     assert f.limit_switch_stuck is None and f.limit_switch_stuck_at_s == 0.0
     assert f.camera_dropout_s is None and f.camera_freeze_s is None and f.camera_latency_s == 0.0

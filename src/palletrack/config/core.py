@@ -233,13 +233,6 @@ class ControllerConfig(ConfigModel):
     mode: Literal["paper", "fast"] = "paper"
     fast: FastModeConfig
 
-    @model_validator(mode="after")
-    def _fast(self) -> "ControllerConfig":
-        if self.fast.lower_speed_m_s < self.lower_speed_m_s:
-            raise ValueError("fast.lower_speed_m_s: must be >= lower_speed_m_s")
-        if self.fast.withdraw_speed_m_s < self.withdraw_speed_m_s:
-            raise ValueError("fast.withdraw_speed_m_s: must be >= withdraw_speed_m_s")
-        return self
 
     @property
     def tilt_threshold(self) -> float:

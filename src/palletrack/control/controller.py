@@ -442,7 +442,7 @@ class UnloadController:
         if p.mode != "fast" or not self.needs_tracking:  # the baseline keeps the paper's descent
             return p.lower_speed
         # the paper moves 10 mm per estimate (0.05 m/s at 5 Hz): keep that per estimate
-        contact = float(np.clip(p.lower_speed * self._rate_now(now) / 5.0, p.lower_speed, p.fast_contact_speed_max))
+        contact = max(p.lower_speed, min(p.lower_speed * self._rate_now(now) / 5.0, p.fast_contact_speed_max))
         if m.touched or m.surface is None or now - m.surface_stamp > p.surface_max_age:
             return contact
         if p.fast_pretilt and self.adjusts_tilt:
@@ -451,7 +451,7 @@ class UnloadController:
         # travels before a slower command takes hold (its lag, ~0.3 s, and one more frame)
         clearance = m.surface.clearance - (m.surface_height - s.fork_height)
         margin = p.fast_lower_speed * (now - m.surface_stamp)
-        return p.fast_lower_speed if clearance - margin > p.fast_slow_clearance else contact
+        return max(p.fast_lower_speed, contact) if clearance - margin > p.fast_slow_clearance else contact
 
     def _rate_now(self, now: float) -> float:
         """The tracking rate, counted as 0 once the newest estimate is older than allowed."""
@@ -558,7 +558,7 @@ class UnloadController:
         if withdrawn < p.fast_withdraw_slow_distance or not fresh:
             return p.withdraw_speed
         per_frame = p.fast_withdraw_per_frame * self._rate_now(now)
-        return float(np.clip(per_frame, p.withdraw_speed, p.fast_withdraw_speed))
+        return max(p.withdraw_speed, min(per_frame, p.fast_withdraw_speed))
 
     # --- helpers ------------------------------------------------------------------------
     def _command(self, info: StepInfo, lift: float, drive: float) -> ForkCommand:
