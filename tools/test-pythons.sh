@@ -9,7 +9,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHONS=${PYTHONS:-3.11 3.12 3.13}
-PYTEST_ARGS=${PYTEST_ARGS:--q -m "not slow"}
+PYTEST_ARGS=${PYTEST_ARGS:-'-q -m "not slow"'}
 EXTRAS=${EXTRAS:-sim,plots,dev}
 
 find_python() {  # $1 = 3.X -> path of a working interpreter, or nothing
@@ -47,7 +47,7 @@ for v in $PYTHONS; do
     "$venv/bin/python" -c 'import palletrack; print("palletrack from", palletrack.__file__)' >>"$log" 2>&1
     eval "MPLBACKEND=Agg \"$venv/bin/python\" -m pytest $PYTEST_ARGS" 2>&1 | tee -a "$log" | tail -n 3
     rc=${PIPESTATUS[0]}
-    last=$(grep -E '(passed|failed|error)' "$log" | tail -n 1)
+    last=$(grep -E '(passed|failed|error|no tests ran)' "$log" | tail -n 1)
     if [ "$rc" -ne 0 ]; then status=1; summary+=("python$v: FAILED: $last"); else summary+=("python$v: ok: $last"); fi
 done
 
