@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 import tempfile
@@ -112,3 +113,24 @@ def test_a_bug_inside_a_run_prints_a_real_traceback():
     assert proc.returncode == 1
     assert "Traceback (most recent call last)" in proc.stderr
     assert "unknown scenario" not in proc.stderr
+
+
+def test_simulate_leaves_the_gl_backend_to_the_simulator():
+    """The CLI's check for the [sim] extra must not import mujoco before ``palletrack.sim``
+    sets ``MUJOCO_GL=egl``: imported first, mujoco picks GLFW, which fails headless, and the
+    camera falls back to ray casting (several times slower)."""
+    code = (
+        "import sys\n"
+        "import palletrack.experiments.runner as runner\n"
+        "def run(*args, **kwargs):\n"
+        "    import mujoco\n"
+        "    print(mujoco.GLContext.__module__)\n"
+        "    sys.exit(0)\n"
+        "runner.run_scenario = run\n"
+        "from palletrack.cli import main\n"
+        "main(['simulate', 'paper-sim-1', '--no-progress'])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "mujoco.egl"

@@ -7,7 +7,7 @@ reports. Heavy imports happen inside the commands so ``--help`` stays instant.
 from __future__ import annotations
 
 import argparse
-import importlib
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -26,16 +26,18 @@ class CommandError(Exception):
 _EXTRA_OF = {"mujoco": "sim", "tqdm": "sim", "matplotlib": "plots"}
 
 
+def _installed(module: str) -> bool:
+    """Whether ``module`` can be found, without importing it: importing mujoco here would
+    happen before ``palletrack.sim`` chooses its GL backend (``MUJOCO_GL``)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # an import hook that rules the package out
+        return False
+
+
 def _require(command: str, modules: list[str]) -> None:
     """Fail with the extra to install before a command starts work it cannot finish."""
-    missing = []
-    for module in modules:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:  # the package is there but broken: a real error
-                raise
-            missing.append(module)
+    missing = [m for m in modules if not _installed(m)]
     if missing:
         extras = ",".join(dict.fromkeys(_EXTRA_OF[m] for m in missing))
         raise CommandError(
