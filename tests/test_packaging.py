@@ -1,7 +1,7 @@
 """Packaging: the core installs and runs without the optional extras.
 
-``pip install .`` gives the core (config, kinematics, tracking, control, and the numpy
-synthetic camera) on numpy, scipy, small-gicp, pydantic and pyyaml alone; MuJoCo
+``pip install .`` gives the core (config, kinematics, tracking, control, link, and the
+numpy synthetic camera) on numpy, scipy, small-gicp, pydantic and pyyaml alone; MuJoCo
 (``[sim]``), matplotlib (``[plots]``) and tqdm (progress bars, with ``[sim]``) are extras.
 The subprocess tests below block those packages with a meta-path finder, so they measure
 what a truck computer without them would see, even though this venv has them installed.
@@ -21,6 +21,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKED = ("mujoco", "matplotlib", "tqdm")
 CORE_DEPENDENCIES = {"numpy", "scipy", "small-gicp", "pydantic", "pyyaml"}
+CORE_PACKAGES = ("config", "kinematics", "tracking", "control", "link", "synthetic")
 
 # Put in front of every subprocess below: any import of a blocked package fails as if it
 # were not installed.
@@ -83,11 +84,10 @@ def test_every_core_module_imports_without_the_extras():
     """Every module of the core packages, not only their ``__init__``: a module-level
     ``import matplotlib`` anywhere in them would fail here."""
     proc = run_blocked(
-        """
+        f"""
         import importlib, pkgutil
         import palletrack
-        core = ["palletrack.config", "palletrack.kinematics", "palletrack.tracking",
-                "palletrack.control", "palletrack.synthetic"]
+        core = ["palletrack." + name for name in {CORE_PACKAGES!r}]
         names = []
         for pkg_name in core:
             pkg = importlib.import_module(pkg_name)
@@ -101,7 +101,9 @@ def test_every_core_module_imports_without_the_extras():
         """
     )
     assert proc.returncode == 0, proc.stderr
-    assert int(proc.stdout.strip()) >= 15  # the five packages and their modules
+    src = ROOT / "src" / "palletrack"
+    files = [f for pkg in CORE_PACKAGES for f in (src / pkg).rglob("*.py")]
+    assert int(proc.stdout.strip()) == len(files)  # every module file was imported
 
 
 def test_one_tracker_update_on_a_synthetic_frame_without_the_extras():
