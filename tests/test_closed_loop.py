@@ -115,13 +115,15 @@ def test_paper_outcomes(name, outcome):
 
 
 def test_odometry_over_reporting_by_half_is_not_completed(tmp_path):
-    """Issue 8: with odometry reporting 1.5x the travel, today's controller says DONE with the
-    tines about 0.26 m inside the pallet: the physics must call that unsafe."""
+    """Issue 8: with odometry reporting 1.5x the travel, the controller of the time said DONE
+    with the tines 0.26 m inside the pallet (after 0.80 m of true travel), and the run was
+    'completed'. The physics decides now: either the controller stops it, or it is unsafe."""
     _, (rec,) = simulate_cli(tmp_path / "run", "paper-truck-1", "sim.sensors.odometry_slip_fraction=-0.5")
-    assert rec["outcome"] != "completed"
     assert rec["final_tip_clearance_m"] < 0.0  # the tines are still in the pallet
-    # the truck reversed 1.16 m by its odometry, two thirds of that in truth
-    assert rec["truck_travel_m"] == pytest.approx(1.16 / 1.5, abs=0.05)
     if rec["final_phase"] == "done":
         assert rec["outcome"] == "unsafe"
         assert "inside the pallet" in rec["outcome_reason"]
+    else:
+        assert rec["outcome"] == "halted", rec
+        # it stopped before the odometry could claim the tips were out (1.16 m / 1.5 of true travel)
+        assert rec["truck_travel_m"] < 1.16 / 1.5 - 0.05

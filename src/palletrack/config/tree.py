@@ -8,6 +8,8 @@ actuators, is refused when it is loaded and not half-way through a run.
 
 from __future__ import annotations
 
+import math
+
 from pydantic import model_validator
 
 from .base import ConfigModel
@@ -162,6 +164,16 @@ def _fault_problems(cfg: Config) -> list[str]:
             f"sim.faults.pallet_offset_m: dx = {dx:g} m pushes the pallet into the backrest "
             f"(pallet.heel_gap_m = {p.heel_gap_m:g} m)"
         )
+    elif f.pallet_yaw_deg != 0.0:
+        yaw = math.radians(abs(f.pallet_yaw_deg))
+        # the near face's corners swing towards the backrest as the pallet turns about its centre
+        swing = p.width_m / 2.0 * math.sin(yaw) + p.length_m / 2.0 * (1.0 - math.cos(yaw))
+        if p.heel_gap_m + dx < swing:
+            problems.append(
+                f"sim.faults.pallet_yaw_deg: turned {f.pallet_yaw_deg:g} deg, a near corner of the pallet would sit "
+                f"{1000 * (swing - p.heel_gap_m - dx):.0f} mm inside the backrest "
+                f"(give sim.faults.pallet_offset_m a dx >= {swing - p.heel_gap_m:.3f} m)"
+            )
     if p.heel_gap_m + dx + p.length_m / 2.0 >= t.length_m:
         problems.append(
             f"sim.faults.pallet_offset_m: dx = {dx:g} m puts the pallet's centre beyond the tips"

@@ -118,9 +118,9 @@ class UnloadEnv:
                 invalid_fraction=cam.invalid_fraction,
                 raycast_threads=cam.raycast_threads,
             )
-            self.feed = CameraFeed(self.camera)
+            self.feed = CameraFeed(self.camera, s.faults)
         self.camera_enabled = camera
-        self.truck_sensor = TruckStateSensor(self.physics, s.sensors, s.limit_switch.threshold_n)
+        self.truck_sensor = TruckStateSensor(self.physics, s.sensors, s.faults, s.limit_switch.threshold_n)
         self.actuators = CommandShaper(s, self.kin.geometry, self.control_period)
         self.truth_meter = TruthMeter(self.physics, self.scene)
         self._k = 0
@@ -215,7 +215,9 @@ class UnloadEnv:
             ph.step(nxt - self._k)
             self._k = nxt
             if self._k % self.n_state == 0:
-                state = self.truck_sensor.sample(self.t)
+                sampled = self.truck_sensor.sample(self.t)  # None: it did not arrive
+                if sampled is not None:
+                    state = sampled
             if self.feed is not None and self._k % self.n_camera == 0:
                 self.feed.capture(self.t)
         frame = self.feed.arrived(self.t) if self.feed is not None else None

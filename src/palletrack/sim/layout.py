@@ -2,10 +2,16 @@
 
 Pure numpy (no MuJoCo): the geometry the scene builder writes and the simulator starts
 from, the inner-mast coupling's coefficients, and the carried mass.
+
+The world is built as it really is, which may differ from what the controller's config
+says (calibration faults, ``sim.faults``): :func:`world_config` is the config with the
+true camera mount and inner-mast slopes, :func:`pallet_on_fork` the pallet's true place on
+the fork.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +21,8 @@ from ..kinematics import ForkState, TruckKinematics, se3
 
 __all__ = [
     "GRAVITY",
+    "world_config",
+    "pallet_on_fork",
     "SurfaceLayout",
     "SceneLayout",
     "mast_polycoef",
@@ -23,6 +31,32 @@ __all__ = [
 ]
 
 GRAVITY = 9.81
+
+
+def world_config(cfg: Config) -> Config:
+    """``cfg`` with the calibration faults made real: the camera mount pitched down by
+    ``camera_pitch_error_deg`` more and moved by ``camera_xyz_error_m`` (inner-mast frame),
+    the inner-mast slopes scaled by ``1 + mast_slope_error``. Without faults: ``cfg`` itself."""
+    f = cfg.sim.faults
+    if f.camera_pitch_error_deg == 0.0 and not any(f.camera_xyz_error_m) and f.mast_slope_error == 0.0:
+        return cfg
+    t = cfg.truck
+    mount = t.camera_mount.model_copy(update={
+        "pitch_down_deg": t.camera_mount.pitch_down_deg + f.camera_pitch_error_deg,
+        "xyz_m": tuple(a + e for a, e in zip(t.camera_mount.xyz_m, f.camera_xyz_error_m)),
+    })
+    mast = t.mast.model_copy(update={"slopes": tuple(s * (1.0 + f.mast_slope_error) for s in t.mast.slopes)})
+    return cfg.model_copy(update={"truck": t.model_copy(update={"camera_mount": mount, "mast": mast})})
+
+
+def pallet_on_fork(kin: TruckKinematics, cfg: Config) -> np.ndarray:
+    """``T_fork_pallet``: where the pallet really sits on the fork: the configured place
+    (``pallet.heel_gap_m``, centred) moved by ``sim.faults.pallet_offset_m`` ([dx further out
+    along the tines, dy to the left]) and turned by ``sim.faults.pallet_yaw_deg`` about its
+    centre."""
+    f = cfg.sim.faults
+    dx, dy = f.pallet_offset_m
+    return se3.translation(dx, dy, 0.0) @ kin.T_fork_pallet @ se3.rot_z(math.radians(f.pallet_yaw_deg))
 
 
 @dataclass(frozen=True)
@@ -102,15 +136,15 @@ def pallet_mass_and_com(cfg: Config) -> tuple[float, np.ndarray]:
     return float(m.sum()), (m[:, None] * np.array(coms)).sum(axis=0) / m.sum()
 
 
-def initial_fork_height(kin: TruckKinematics, surface: SurfaceLayout, chassis_x: float, reach: float, tilt: float,
-                        clearance: float, pallet_height: float) -> float:
-    """Fork height that puts the lowest corner of the carried pallet's bottom ``clearance``
-    above the surface (at the start)."""
+def initial_fork_height(kin: TruckKinematics, T_fork_pallet: np.ndarray, surface: SurfaceLayout, chassis_x: float,
+                        reach: float, tilt: float, clearance: float, pallet_height: float) -> float:
+    """Fork height that puts the lowest corner of the bottom of the pallet (at
+    ``T_fork_pallet`` on the fork) ``clearance`` above the surface (at the start)."""
     p = kin.pallet
     corners_P = np.array([[sx * p.length / 2, sy * p.width / 2, -pallet_height] for sx in (-1, 1) for sy in (-1, 1)])
     h_ref = 1.0
-    T_W_P = se3.translation(chassis_x) @ kin.T_o_pallet(ForkState(reach=reach, fork_height=h_ref, tilt=tilt,
-                                                                  limit_switch=True))
+    state = ForkState(reach=reach, fork_height=h_ref, tilt=tilt, limit_switch=True)
+    T_W_P = se3.translation(chassis_x) @ kin.T_o_fork(state) @ T_fork_pallet
     c_W = se3.transform_points(T_W_P, corners_P)
     gap = np.min(c_W[:, 2] - surface.height_at(c_W[:, 0]))
     return float(h_ref + (clearance - gap))

@@ -29,7 +29,7 @@ import mujoco
 
 from ..config import Config, ConfigError
 from ..kinematics import ForkState, TruckKinematics, se3
-from .layout import SceneLayout, initial_fork_height, pallet_mass_and_com
+from .layout import SceneLayout, initial_fork_height, pallet_mass_and_com, pallet_on_fork, world_config
 from .mjcf import MjcfBuilder, mjcf_values
 from .suspension import bed_damping
 
@@ -38,7 +38,12 @@ __all__ = ["Scene", "build_scene"]
 
 @dataclass
 class Scene:
-    """A compiled scene: the MJCF text, the model, the layout it was built from."""
+    """A compiled scene: the MJCF text, the model, the layout it was built from.
+
+    ``cfg`` and ``kin`` describe the world as built (:func:`~.layout.world_config`: the
+    calibration faults made real), which is what the physics, the camera and the truth
+    follow; the controller's config keeps the nominal values.
+    """
 
     xml: str
     model: mujoco.MjModel
@@ -47,32 +52,34 @@ class Scene:
     kin: TruckKinematics
 
 
-
 def build_scene(cfg: Config, seed: int = 0) -> Scene:
-    """Compile the MuJoCo scene for ``cfg`` (``seed`` decides the cabbages' sizes and layout)."""
+    """Compile the MuJoCo scene for ``cfg`` (``seed`` decides the cabbages' sizes and layout),
+    with the calibration faults of ``cfg.sim.faults`` built into the world."""
+    cfg = world_config(cfg)
     b = MjcfBuilder(cfg, seed)
     s = cfg.sim
     b.header()
     ini = s.initial
     tilt0 = math.radians(ini.tilt_deg)
     kin = b.kin
+    T_fork_pallet0 = pallet_on_fork(kin, cfg)
     T_W_o0 = se3.translation(ini.chassis_x_m)
     # where the pallet's centre is at the start (it lands about there)
-    T_probe = T_W_o0 @ kin.T_o_pallet(ForkState(reach=ini.reach_m, fork_height=1.0, tilt=tilt0, limit_switch=True))
-    landing_x = float(T_probe[0, 3])
+    probe = ForkState(reach=ini.reach_m, fork_height=1.0, tilt=tilt0, limit_switch=True)
+    landing_x = float((T_W_o0 @ kin.T_o_fork(probe) @ T_fork_pallet0)[0, 3])
     pallet_mass, pallet_com = pallet_mass_and_com(cfg)
     if s.surface.kind == "floor":
         surface = b.floor_surface()
     else:
         surface = b.bed_surface(landing_x, pallet_mass, pallet_com)
-    h0 = initial_fork_height(kin, surface, ini.chassis_x_m, ini.reach_m, tilt0, ini.pallet_clearance_m,
-                             cfg.pallet.height_m)
+    h0 = initial_fork_height(kin, T_fork_pallet0, surface, ini.chassis_x_m, ini.reach_m, tilt0,
+                             ini.pallet_clearance_m, cfg.pallet.height_m)
     lo, hi = cfg.truck.fork_height_range_m
     if not lo <= h0 <= hi:
         raise ConfigError([f"sim.initial.pallet_clearance_m: needs fork height {h0:.3f} m outside "
                            f"truck.fork_height_range_m {lo}..{hi}"])
     state0 = ForkState(reach=ini.reach_m, fork_height=h0, tilt=tilt0, limit_switch=True, odometry=0.0, stamp=0.0)
-    T_W_pallet0 = T_W_o0 @ kin.T_o_pallet(state0)
+    T_W_pallet0 = T_W_o0 @ kin.T_o_fork(state0) @ T_fork_pallet0
     b.truck(ini.chassis_x_m, state0)
     b.pallet(T_W_pallet0)
     cab_poses, cab_axes = b.cabbages(T_W_pallet0)
@@ -98,6 +105,6 @@ def build_scene(cfg: Config, seed: int = 0) -> Scene:
         surface=surface,
         landing_x_W=landing_x,
         carried_mass=pallet_mass,
-        T_fork_pallet0=se3.invert(kin.T_o_fork(state0)) @ kin.T_o_pallet(state0),
+        T_fork_pallet0=T_fork_pallet0,
     )
     return Scene(xml=xml, model=model, layout=layout, cfg=cfg, kin=kin)
