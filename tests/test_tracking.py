@@ -19,8 +19,11 @@ import pytest
 from palletrack.config import ConfigError, load_config
 from palletrack.kinematics import ForkState, make_kinematics, se3
 from palletrack.synthetic import (
+    ACCURACY_CORNERS,
     DepthNoise,
+    accuracy_random_cases,
     descent_sequence,
+    displaced_frame,
     displaced_pallet_pose,
     ground_plane,
     ground_truth,
@@ -51,14 +54,9 @@ def start_frame(load: str, sigma: float) -> np.ndarray:
 def case(load, sigma, descent, tilt_deg, pitch_deg, offset, *, pivot_x=0.0, roll_deg=0.0, seed=1):
     """A frame after the fork went down and tilted, the pallet displaced; its truth.
     ``offset`` is the total rise of the pallet centre (the pivot's share included)."""
-    state = ForkState(reach=0.1, fork_height=1.2 - descent, tilt=math.radians(tilt_deg), limit_switch=True)
-    carried = KIN.T_o_pallet(state)
-    tipped = displaced_pallet_pose(carried, math.radians(pitch_deg), 0.0, pivot_x, math.radians(roll_deg))
-    T = displaced_pallet_pose(carried, math.radians(pitch_deg), offset - (tipped[2, 3] - carried[2, 3]), pivot_x, math.radians(roll_deg))
-    lifted = offset > 0 or pitch_deg != 0 or roll_deg != 0
-    planes = [support_plane(T, P.height_m)] if lifted else [ground_plane()]
     cam = make_synthetic_camera(CFG, DepthNoise(sigma_m=sigma), seed=seed)
-    return cam.render(KIN.T_o_rgbd(state), model(load), T, planes), state, ground_truth(KIN, state, STATE0, T), T
+    f = displaced_frame(KIN, cam, model(load), P.height_m, STATE0, descent, tilt_deg, pitch_deg, offset, pivot_x=pivot_x, roll_deg=roll_deg)
+    return f.points_C, f.state, f.truth, f.T_o_pallet
 
 
 def track(frame0, frame, state, cfg=CFG) -> TrackingEstimate:
@@ -78,40 +76,15 @@ def assert_accurate(est: TrackingEstimate, truth, sigma):
     assert est.converged and est.fitness > 0.9
 
 
-CORNERS = [
-    (descent, tilt, pitch, offset)
-    for descent in (0.0, 0.3)
-    for tilt in (-5.0, 5.0)
-    for pitch in (-6.0, 6.0)
-    for offset in (0.0, 0.08)
-] + [(0.15, 0.0, 0.0, 0.04)]
-
-
 # ----------------------------------------------------------------------------- accuracy
 @pytest.mark.parametrize("sigma", [0.002, 0.005], ids=["sigma2mm", "sigma5mm"])
-@pytest.mark.parametrize("descent,tilt,pitch,offset", CORNERS)
+@pytest.mark.parametrize("descent,tilt,pitch,offset", ACCURACY_CORNERS)
 def test_accuracy_over_the_corners_of_the_range(sigma, descent, tilt, pitch, offset):
     frame, state, truth, _ = case("carton", sigma, descent, tilt, pitch, offset)
     assert_accurate(track(start_frame("carton", sigma), frame, state), truth, sigma)
 
 
-def _random_cases(n, seed):
-    rng = np.random.default_rng(seed)
-    for k in range(n):
-        yield dict(
-            load=("carton", "irregular")[k % 2],
-            sigma=(0.002, 0.005)[(k // 2) % 2],
-            descent=rng.uniform(0.0, 0.3),
-            tilt_deg=rng.uniform(-5.0, 5.0),
-            pitch_deg=rng.uniform(-6.0, 6.0),
-            offset=rng.uniform(0.0, 0.08),
-            pivot_x=rng.choice([-0.55, 0.0, 0.55]),
-            roll_deg=rng.uniform(-1.0, 1.0),
-            seed=int(rng.integers(1000)),
-        )
-
-
-@pytest.mark.parametrize("params", list(_random_cases(10, seed=7)), ids=lambda p: f"{p['load']}-{p['sigma'] * 1000:.0f}mm")
+@pytest.mark.parametrize("params", accuracy_random_cases(10, seed=7), ids=lambda p: f"{p['load']}-{p['sigma'] * 1000:.0f}mm")
 def test_accuracy_random_cases(params):
     """Pallets tipped about their near edge, centre or far edge, with a little roll, on a
     carton or an irregular load (cartons and spheres)."""
@@ -310,9 +283,10 @@ def test_start_says_how_many_points_it_found_and_needs():
     tracker = make_tracker(CFG)
     with pytest.raises(TooFewPoints, match=r"holds 0 valid points, need at least 500"):
         tracker.start(np.full((576, 640, 3), np.nan, dtype=np.float32), STATE0)
-    # 120 points inside the box
-    box = tracker.start_box_C(STATE0)
+    # 120 points inside the box searched at start (its lower part: the column reaches above the camera)
+    box = KIN.pallet_box_C(STATE0, 1.0, 0.03, 0.05)
     pts = se3.transform_points(box.T_frame_box, np.random.default_rng(0).uniform(-0.9, 0.9, (120, 3)) * box.half_extents)
+    assert tracker.start_box_C(STATE0).contains(pts).all()
     with pytest.raises(TooFewPoints, match=r"holds 120 valid points, need at least 500") as err:
         tracker.start(pts, STATE0)
     assert err.value.found == 120 and err.value.needed == 500

@@ -13,17 +13,20 @@ from .scene import (
     SceneModel,
     displaced_pallet_pose,
     ground_plane,
+    load_model,
     pallet_model,
     support_plane,
 )
 from .sequence import SyntheticFrame, TrackerTruth, descent_sequence, displaced_case, ground_truth
 from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
+from .suite import ACCURACY_CORNERS, TALL_LOAD_MODES, accuracy_random_cases, displaced_frame, tall_load_descent
 
 __all__ = [
     "LOADS",
     "Plane",
     "SceneModel",
     "pallet_model",
+    "load_model",
     "ground_plane",
     "support_plane",
     "displaced_pallet_pose",
@@ -36,4 +39,9 @@ __all__ = [
     "SyntheticFrame",
     "descent_sequence",
     "displaced_case",
+    "ACCURACY_CORNERS",
+    "accuracy_random_cases",
+    "displaced_frame",
+    "TALL_LOAD_MODES",
+    "tall_load_descent",
 ]

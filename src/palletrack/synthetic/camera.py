@@ -27,18 +27,26 @@ __all__ = ["DepthNoise", "NO_NOISE", "SyntheticDepthCamera", "make_synthetic_cam
 
 @dataclass(frozen=True)
 class DepthNoise:
-    """Sensor artefacts. ``sigma_m``: std of the depth noise; ``invalid_fraction``: pixels
-    dropped at random; ``flying_fraction``: share of depth-edge pixels turned into mixed
-    pixels; ``edge_jump_m``: a depth step larger than this within a pixel's 3x3
-    neighbourhood makes it an edge pixel."""
+    """Sensor artefacts. ``sigma_m`` + ``sigma_fraction`` * depth: std of the depth noise
+    (along the ray); ``invalid_fraction``: pixels dropped at random; ``flying_fraction``:
+    share of depth-edge pixels turned into mixed pixels; ``edge_jump_m``: a depth step
+    larger than this within a pixel's 3x3 neighbourhood makes it an edge pixel."""
 
     sigma_m: float = 0.002
     invalid_fraction: float = 0.01
     flying_fraction: float = 0.5
     edge_jump_m: float = 0.03
+    sigma_fraction: float = 0.0
+
+    @classmethod
+    def like_simulator(cls, cfg) -> "DepthNoise":
+        """The simulator's depth camera noise (``sim.camera``: sigma = a + b * depth, random
+        dropouts, no mixed pixels)."""
+        c = cfg.sim.camera
+        return cls(sigma_m=c.noise_sigma_m, sigma_fraction=c.noise_sigma_fraction, invalid_fraction=c.invalid_fraction, flying_fraction=0.0)
 
     def __post_init__(self) -> None:
-        if not (self.sigma_m >= 0 and 0 <= self.invalid_fraction < 1 and 0 <= self.flying_fraction <= 1):
+        if not (self.sigma_m >= 0 and self.sigma_fraction >= 0 and 0 <= self.invalid_fraction < 1 and 0 <= self.flying_fraction <= 1):
             raise ValueError(f"DepthNoise: invalid parameters {self}")
         if not self.edge_jump_m > 0:
             raise ValueError("DepthNoise: edge_jump_m must be > 0")
@@ -96,11 +104,14 @@ class SyntheticDepthCamera:
         model: SceneModel,
         T_o_pallet: np.ndarray,
         planes: Sequence[Plane] = (),
+        others: Sequence[tuple[SceneModel, np.ndarray]] = (),
     ) -> np.ndarray:
-        """(H, W) planar depth of the first surface along each pixel ray (NaN: no hit)."""
+        """(H, W) planar depth of the first surface along each pixel ray (NaN: no hit).
+
+        ``others``: more rigid bodies, each a model and its pose in o (e.g. a load that has
+        moved on the pallet, given separately from a ``model`` of the bare pallet)."""
         cam = self.camera
         se3.check_transform(T_o_C, "T_o_C")
-        se3.check_transform(T_o_pallet, "T_o_pallet")
         rays_C = cam.pixel_rays  # z = 1: the ray parameter is the planar depth
         depth = np.full((cam.height, cam.width), np.inf)
 
@@ -112,30 +123,40 @@ class SyntheticDepthCamera:
                 t = (n_C @ p_C) / (rays_C @ n_C)
             depth = np.where((t > 0.0) & (t < depth), t, depth)
 
-        T_pallet_C = se3.invert(T_o_pallet) @ T_o_C
+        se3.check_transform(T_o_pallet, "T_o_pallet")
+        self._cast(depth, T_o_C, model, T_o_pallet)
+        for k, (body, T_o_body) in enumerate(others):
+            self._cast(depth, T_o_C, body, se3.check_transform(T_o_body, f"others[{k}] pose"))
+        depth[~np.isfinite(depth)] = np.nan
+        return depth
+
+    def _cast(self, depth: np.ndarray, T_o_C: np.ndarray, model: SceneModel, T_o_body: np.ndarray) -> None:
+        """Lower ``depth`` (H, W, planar, inf = no hit yet) where rays hit ``model`` at ``T_o_body``."""
+        cam = self.camera
+        rays_C = cam.pixel_rays
+        T_pallet_C = se3.invert(T_o_body) @ T_o_C
         lo, hi = model.bounds()
         corners_pallet = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         window = cam.pixel_window(se3.transform_points(se3.invert(T_pallet_C), corners_pallet))
-        if window is not None:
-            u0, u1, v0, v1 = window
-            origin = T_pallet_C[:3, 3]
-            dirs = rays_C[v0:v1, u0:u1].reshape(-1, 3) @ T_pallet_C[:3, :3].T
-            sub = depth[v0:v1, u0:u1].reshape(-1)
-            # Only rays through the model's bounding box can hit it.
-            with np.errstate(divide="ignore"):
-                inv = [1.0 / np.ascontiguousarray(dirs[:, k]) for k in range(3)]
-            cand = np.flatnonzero(np.isfinite(_slab_depth(origin, inv, lo - 1e-9, hi + 1e-9)))
-            d = dirs[cand]
-            inv = [a[cand] for a in inv]
-            best = sub[cand]
-            for b_lo, b_hi in zip(model.box_lo, model.box_hi):
-                best = np.minimum(best, _slab_depth(origin, inv, b_lo, b_hi))
-            for c, r in zip(model.sphere_centres, model.sphere_radii):
-                best = np.minimum(best, _sphere_depth(origin, d, c, float(r)))
-            sub[cand] = best
-            depth[v0:v1, u0:u1] = sub.reshape(v1 - v0, u1 - u0)
-        depth[~np.isfinite(depth)] = np.nan
-        return depth
+        if window is None:
+            return
+        u0, u1, v0, v1 = window
+        origin = T_pallet_C[:3, 3]
+        dirs = rays_C[v0:v1, u0:u1].reshape(-1, 3) @ T_pallet_C[:3, :3].T
+        sub = depth[v0:v1, u0:u1].reshape(-1)
+        # Only rays through the model's bounding box can hit it.
+        with np.errstate(divide="ignore"):
+            inv = [1.0 / np.ascontiguousarray(dirs[:, k]) for k in range(3)]
+        cand = np.flatnonzero(np.isfinite(_slab_depth(origin, inv, lo - 1e-9, hi + 1e-9)))
+        d = dirs[cand]
+        inv = [a[cand] for a in inv]
+        best = sub[cand]
+        for b_lo, b_hi in zip(model.box_lo, model.box_hi):
+            best = np.minimum(best, _slab_depth(origin, inv, b_lo, b_hi))
+        for c, r in zip(model.sphere_centres, model.sphere_radii):
+            best = np.minimum(best, _sphere_depth(origin, d, c, float(r)))
+        sub[cand] = best
+        depth[v0:v1, u0:u1] = sub.reshape(v1 - v0, u1 - u0)
 
     # ------------------------------------------------------------------ artefacts
     def _mixed_pixels(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -169,6 +190,7 @@ class SyntheticDepthCamera:
         T_o_pallet: np.ndarray,
         planes: Sequence[Plane] = (),
         rng: np.random.Generator | None = None,
+        others: Sequence[tuple[SceneModel, np.ndarray]] = (),
     ) -> np.ndarray:
         """Organized ``(H, W, 3)`` float32 cloud in the optical frame C; NaN = invalid.
 
@@ -179,15 +201,17 @@ class SyntheticDepthCamera:
         T_o_pallet : (4, 4) ground-truth pallet pose in ``o``.
         planes : the ground and/or the surface the pallet rests on.
         rng : random generator for the artefacts (default: the camera's own).
+        others : more rigid bodies, (model, pose in o) each (:meth:`clean_depth`).
         """
         rng = self.rng if rng is None else rng
         cam = self.camera
         nz = self.noise
-        depth = self.clean_depth(T_o_C, model, T_o_pallet, planes)
+        depth = self.clean_depth(T_o_C, model, T_o_pallet, planes, others)
         if nz.flying_fraction > 0:
             depth = self._mixed_pixels(depth, rng)
-        if nz.sigma_m > 0:
-            depth = depth + rng.normal(0.0, nz.sigma_m, size=depth.shape)
+        if nz.sigma_m > 0 or nz.sigma_fraction > 0:
+            sigma = nz.sigma_m + nz.sigma_fraction * np.nan_to_num(depth, nan=0.0)
+            depth = depth + sigma * rng.standard_normal(size=depth.shape)
         if nz.invalid_fraction > 0:
             depth[rng.random(depth.shape) < nz.invalid_fraction] = np.nan
         with np.errstate(invalid="ignore"):

@@ -19,12 +19,13 @@ __all__ = [
     "Plane",
     "SceneModel",
     "pallet_model",
+    "load_model",
     "ground_plane",
     "support_plane",
     "displaced_pallet_pose",
 ]
 
-LOADS = ("none", "carton", "irregular")
+LOADS = ("none", "carton", "irregular")  # the test and study loads; "box" (any height) besides
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,16 @@ class SceneModel:
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 
+    def combined(self, other: "SceneModel") -> "SceneModel":
+        """Both models' primitives in one (same frame)."""
+        return SceneModel(
+            np.vstack([self.box_lo, other.box_lo]),
+            np.vstack([self.box_hi, other.box_hi]),
+            np.vstack([self.sphere_centres, other.sphere_centres]),
+            np.concatenate([self.sphere_radii, other.sphere_radii]),
+            self.names + other.names,
+        )
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds (lo, hi) of all primitives in the pallet frame."""
         los = [self.box_lo]
@@ -81,6 +92,35 @@ class SceneModel:
             los.append(self.sphere_centres - self.sphere_radii[:, None])
             his.append(self.sphere_centres + self.sphere_radii[:, None])
         return np.min(np.vstack(los), axis=0), np.max(np.vstack(his), axis=0)
+
+
+class _Primitives:
+    """Collects named axis-aligned boxes and spheres into a :class:`SceneModel`."""
+
+    def __init__(self) -> None:
+        self.lo: list[list[float]] = []
+        self.hi: list[list[float]] = []
+        self.names: list[str] = []
+        self.centres: list[list[float]] = []
+        self.radii: list[float] = []
+
+    def box(self, name: str, x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> None:
+        self.lo.append([x0, y0, z0])
+        self.hi.append([x1, y1, z1])
+        self.names.append(name)
+
+    def sphere(self, centre: list[float], radius: float) -> None:
+        self.centres.append(centre)
+        self.radii.append(radius)
+
+    def model(self) -> SceneModel:
+        return SceneModel(
+            np.array(self.lo).reshape(-1, 3),
+            np.array(self.hi).reshape(-1, 3),
+            np.array(self.centres).reshape(-1, 3),
+            np.array(self.radii),
+            tuple(self.names),
+        )
 
 
 def _board_layout(total: float, widths: list[float]) -> list[tuple[float, float]]:
@@ -103,6 +143,7 @@ def pallet_model(
     deck_thickness: float,
     load: str = "carton",
     supports: str = "stringers",
+    load_size: tuple[float, float, float] = (1.0, 1.0, 1.0),
 ) -> SceneModel:
     """A double-faced pallet (deck boards across the tines, along y) and a load.
 
@@ -110,27 +151,19 @@ def pallet_model(
     ----------
     length, width, height, deck_thickness : float
         Pallet size (m); ``length`` runs along the tines (x).
-    load : {"none", "carton", "irregular"}
+    load : {"none", "carton", "irregular", "box"}
         ``"carton"``: a two-carton stack; ``"irregular"``: cartons of several sizes and
-        spheres (sacks, drums), so the load has curved and oblique surfaces.
+        spheres (sacks, drums), so the load has curved and oblique surfaces; ``"box"``: one
+        box of ``load_size`` (length, width, height in m) centred on the deck (tall loads).
     supports : {"stringers", "blocks"}
         Between the decks: three stringers along x (two-way, like JIS T11), or nine blocks
         in a 3x3 grid (four-way, like EPAL).
     """
-    if load not in LOADS:
-        raise ValueError(f"load must be one of {LOADS}, got {load!r}")
     if supports not in ("stringers", "blocks"):
         raise ValueError(f"supports must be 'stringers' or 'blocks', got {supports!r}")
     t = deck_thickness
-    lo: list[list[float]] = []
-    hi: list[list[float]] = []
-    names: list[str] = []
-
-    def add(name, x0, x1, y0, y1, z0, z1):
-        lo.append([x0, y0, z0])
-        hi.append([x1, y1, z1])
-        names.append(name)
-
+    parts = _Primitives()
+    add = parts.box
     # Top deck: 7 boards across the tines (edge boards wider), top surface at z = 0.
     top_widths = [0.14, 0.10, 0.10, 0.10, 0.10, 0.10, 0.14]
     scale = length / 1.10
@@ -151,23 +184,31 @@ def pallet_model(
     for i, (x0, x1) in enumerate(_board_layout(length, [0.14 * scale] * 3)):
         add(f"bottom_board_{i}", x0, x1, -width / 2, width / 2, -height, -(height - t))
 
-    centres: list[list[float]] = []
-    radii: list[float] = []
+    return parts.model().combined(load_model(length, width, load, load_size))
+
+
+def load_model(length: float, width: float, load: str = "carton", load_size: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> SceneModel:
+    """The load alone, in the pallet frame (see :func:`pallet_model`); ``"none"`` is empty.
+    Render it as a body of its own to move it on the pallet."""
+    if load not in LOADS + ("box",):
+        raise ValueError(f"load must be one of {LOADS + ('box',)}, got {load!r}")
+    parts = _Primitives()
+    add = parts.box
     if load == "carton":
         add("carton_0", -0.28 * length, 0.42 * length, -0.40 * width, 0.40 * width, 0.0, 0.45)
         add("carton_1", -0.15 * length, 0.30 * length, -0.30 * width, 0.15 * width, 0.45, 0.75)
+    elif load == "box":
+        bl, bw, bh = load_size
+        add("box", -bl / 2, bl / 2, -bw / 2, bw / 2, 0.0, bh)
     elif load == "irregular":
         add("carton_0", -0.46 * length, 0.05 * length, -0.45 * width, 0.05 * width, 0.0, 0.40)
         add("carton_1", 0.08 * length, 0.44 * length, -0.40 * width, 0.30 * width, 0.0, 0.28)
         add("carton_2", -0.40 * length, -0.05 * length, -0.40 * width, -0.02 * width, 0.40, 0.62)
-        centres += [
-            [-0.25 * length, 0.28 * width, 0.16],
-            [0.05 * length, 0.32 * width, 0.15],
-            [0.28 * length, 0.15 * width, 0.40],
-            [-0.30 * length, 0.25 * width, 0.45],
-        ]
-        radii += [0.16, 0.15, 0.12, 0.14]
-    return SceneModel(np.array(lo), np.array(hi), np.array(centres).reshape(-1, 3), np.array(radii), tuple(names))
+        parts.sphere([-0.25 * length, 0.28 * width, 0.16], 0.16)
+        parts.sphere([0.05 * length, 0.32 * width, 0.15], 0.15)
+        parts.sphere([0.28 * length, 0.15 * width, 0.40], 0.12)
+        parts.sphere([-0.30 * length, 0.25 * width, 0.45], 0.14)
+    return parts.model()
 
 
 def ground_plane(z: float = 0.0) -> Plane:

@@ -15,6 +15,7 @@ A malformed cloud or state raises :class:`MalformedInput`; a bad frame gives
 
 from __future__ import annotations
 
+from .crop import LoadExtent
 from .estimate import TrackingEstimate
 from .frame import Frame
 from .steps import (
@@ -46,6 +47,7 @@ __all__ = [
     "TrackerNotStarted",
     "TooFewPoints",
     "CropSettings",
+    "LoadExtent",
     "Gates",
     "make_tracker",
     "tracker_kwargs",

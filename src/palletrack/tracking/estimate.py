@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .integrity import Integrity
+
 __all__ = ["TrackingEstimate"]
 
 
@@ -38,6 +40,10 @@ class TrackingEstimate:
       NaN when no registration ran.
     - ``T_o_pallet``: the estimated pallet pose (top-surface centre) in o at the frame's
       fork state; always filled when valid, NaN when invalid.
+    - ``integrity``: :class:`~palletrack.tracking.integrity.Integrity` of the fit (a score,
+      <= 1 passes, and a reason). ``valid`` implies ``integrity.ok``: a fit that converged
+      and fits well but fails an integrity check is returned with ``valid=False`` and the
+      reason ``"integrity check failed: ..."``, its integrity kept for diagnostics.
     """
 
     valid: bool
@@ -56,6 +62,7 @@ class TrackingEstimate:
     elapsed_s: float = 0.0
     information: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     T_o_pallet: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    integrity: Integrity = field(default_factory=Integrity.not_checked)
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

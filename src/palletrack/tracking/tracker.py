@@ -15,13 +15,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
+from .crop import CropSettings, LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
+from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams, register
-from .sampling import DenoiseParams, sample_crop_with_share
+from .sampling import crop, sample_crop_with_share
 
 __all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates"]
 
@@ -37,24 +39,6 @@ class TooFewPoints(ValueError):
         self.found = found
         self.needed = needed
         super().__init__(f"cannot start tracking: the pallet's box holds {found} valid points, need at least {needed}")
-
-
-@dataclass(frozen=True)
-class CropSettings:
-    """Where to look for the pallet (m).
-
-    At ``start``: the box from ``below_top`` under the carried pallet's top surface to
-    ``above_top`` over it, its footprint grown by ``margin``. At ``update``: the reference's
-    footprint (in the pallet frame) grown by ``track_margin``, from the reference's lowest
-    point to ``above_top + track_margin``, placed at the guessed pallet pose.
-    ``denoise``: edge-aware smoothing of organized clouds (None: off).
-    """
-
-    above_top: float
-    below_top: float
-    margin: float
-    track_margin: float
-    denoise: DenoiseParams | None = DenoiseParams()
 
 
 @dataclass(frozen=True)
@@ -93,6 +77,7 @@ class PalletTracker:
         registration: RegistrationParams,
         gates: Gates,
         warm_start: bool = True,
+        integrity: IntegrityParams = IntegrityParams(),
     ):
         if min(num_points, num_measured_points) < gates.min_points:
             raise ValueError("num_points and num_measured_points must be >= gates.min_points")
@@ -105,8 +90,9 @@ class PalletTracker:
         self.registration = registration
         self.gates = gates
         self.warm_start = warm_start
+        self.integrity = integrity
         c = crop_settings
-        self._start_box_fork = kinematics.pallet_box_fork(c.above_top, c.below_top, c.margin)
+        self._start_box_fork = kinematics.pallet_box_fork(c.column_height if c.adaptive else c.above_top, c.below_top, c.margin)
         self._T_fork_pallet = kinematics.T_fork_pallet
         self.reset()
 
@@ -117,6 +103,9 @@ class PalletTracker:
         self._state0: ForkState | None = None
         self._pallet_pitch0 = float("nan")
         self._track_box_P: OrientedBox | None = None
+        self._load_extent: LoadExtent | None = None
+        self._last_registration: Registration | None = None
+        self._baseline: Baseline | None = None
         self._T_fork_P_last: np.ndarray | None = None  # last valid estimate of the pallet on the fork
         self._inside_fraction = 0.25  # share of the crop window's pixels in the box, learnt per frame
         self._rng = np.random.default_rng(self.seed)
@@ -136,8 +125,24 @@ class PalletTracker:
     def start_state(self) -> ForkState | None:
         return self._state0
 
+    @property
+    def load_extent(self) -> LoadExtent | None:
+        """The load's extent measured at ``start`` (None before, or with a fixed crop)."""
+        return self._load_extent
+
+    @property
+    def baseline(self) -> Baseline | None:
+        """How well the start frame fits its own reference (the integrity checks' yardstick)."""
+        return self._baseline
+
+    @property
+    def last_registration(self) -> Registration | None:
+        """The registration behind the last ``update``'s estimate (diagnostics)."""
+        return self._last_registration
+
     def start_box_C(self, state: ForkState) -> OrientedBox:
-        """The box cropped at ``start``, in the camera frame, for a fork state."""
+        """The box searched at ``start`` (the pallet's column with adaptive cropping), in the
+        camera frame, for a fork state."""
         return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C")
 
     def track_box_C(self, T_C_P: np.ndarray) -> OrientedBox:
@@ -145,17 +150,6 @@ class PalletTracker:
         if self._track_box_P is None:
             raise TrackerNotStarted("no reference: call start() first")
         return self._track_box_P.expressed_in(T_C_P, "C")
-
-    def _tracking_box(self, ref: Reference) -> OrientedBox:
-        """The update crop in the pallet frame: the reference's footprint grown by
-        ``track_margin``, from the reference's lowest point up to the start box's top plus
-        ``track_margin``. It does not grow downwards: the pallet only ever sits higher than
-        the fork carries it, and what lies below the reference (the floor) must stay out."""
-        lo, hi = ref.bounds()
-        m = self.crop_settings.track_margin
-        lo = np.array([lo[0] - m, lo[1] - m, lo[2]])
-        hi = np.array([hi[0] + m, hi[1] + m, max(hi[2], self.crop_settings.above_top) + m])
-        return OrientedBox(se3.translation(*((lo + hi) / 2.0)), (hi - lo) / 2.0, "pallet")
 
     # ------------------------------------------------------------------ API
     def start(self, points_C: np.ndarray, state: ForkState) -> None:
@@ -169,15 +163,27 @@ class PalletTracker:
         check_state(state)
         self.reset()
         kin = self.kinematics
-        points_C0, _ = sample_crop_with_share(
-            points_C, self.start_box_C(state), self.camera, self.num_points, self._rng, self.crop_settings.denoise, 4.0
-        )
+        c = self.crop_settings
+        T_C0_fork = kin.T_C_fork(state)
+        T_C0_P = T_C0_fork @ self._T_fork_pallet
+        box_C = self.start_box_C(state)
+        top = c.above_top
+        if c.adaptive:
+            extent = measure_load_extent(crop(points_C, box_C, self.camera), T_C0_P, c.column_height, self.camera)
+            top = extent.top + c.load_margin
+            box_C = kin.pallet_box_fork(top, c.below_top, c.margin).expressed_in(T_C0_fork, "C")
+        points_C0, _ = sample_crop_with_share(points_C, box_C, self.camera, self.num_points, self._rng, c.denoise, 4.0)
         if points_C0.shape[0] < self.gates.min_points:
             raise TooFewPoints(points_C0.shape[0], self.gates.min_points)
-        T_C0_fork = kin.T_C_fork(state)
-        ref = build_reference(points_C0, T_C0_fork @ self._T_fork_pallet, T_C0_fork, self.registration)
-        self._track_box_P = self._tracking_box(ref)
+        ref = build_reference(points_C0, T_C0_P, T_C0_fork, self.registration)
+        self._track_box_P = tracking_box(ref.bounds(), top, c.track_margin)
+        self._load_extent = extent if c.adaptive else None
         self._reference = ref
+        if self.integrity.enabled:  # a second sample of the start frame, as an update would crop it
+            second, _ = sample_crop_with_share(
+                points_C, self.track_box_C(T_C0_P), self.camera, self.num_measured_points, np.random.default_rng(self.seed + 1), c.denoise, 4.0
+            )
+            self._baseline = baseline_fit(ref, second, self.registration.fine_max_correspondence, self.registration.num_threads)
         self._state0 = state
         self._pallet_pitch0 = se3.pitch(kin.T_o_pallet(state))
 
@@ -239,6 +245,9 @@ class PalletTracker:
         )
         if np.isfinite(fraction) and fraction > 0:
             self._inside_fraction = fraction
+        if self.camera is not None:  # only material the start frame could have seen
+            T_C0_C = self.reference.T_C0_P @ se3.invert(T_C_P_guess)
+            points = points[seen_at_start(points, T_C0_C, self.camera.min_depth + self.crop_settings.range_margin)]
         return points
 
     def _attempt(self, points_C, state, T_C_fork, T_C_P_pred, T_C_P_guess) -> TrackingEstimate:
@@ -273,6 +282,7 @@ class PalletTracker:
 
     def _judge(self, reg: Registration, state: ForkState, T_C_fork, T_C_P_pred) -> TrackingEstimate:
         gates = self.gates
+        self._last_registration = reg
         T_C_correction = reg.T_C_P @ se3.invert(T_C_P_pred)
         numbers = dict(
             T_C_correction=T_C_correction,
@@ -303,6 +313,9 @@ class PalletTracker:
             )
         if reg.fitness < gates.min_fitness:
             return TrackingEstimate.invalid(f"fitness {reg.fitness:.2f} below the floor {gates.min_fitness:.2f}", **numbers)
+        integrity = check_integrity(reg.residuals, reg.inlier_rmse, self.reference, self._baseline, self.registration, self.integrity)
+        if not integrity.ok:
+            return TrackingEstimate.invalid(f"integrity check failed: {integrity.reason}", integrity=integrity, **numbers)
         motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._T_fork_pallet, self._pallet_pitch0)
         return TrackingEstimate(
             valid=True,
@@ -311,6 +324,7 @@ class PalletTracker:
             height_offset=motion.height_offset,
             relative_roll=motion.relative_roll,
             T_o_pallet=motion.T_o_pallet,
+            integrity=integrity,
             **numbers,
         )
 

@@ -15,14 +15,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...kinematics import se3
-from .common import REGISTRATION_TYPES, Registration, RegistrationParams, nearest_correspondences
+from .common import REGISTRATION_TYPES, FitResiduals, Registration, RegistrationParams, nearest_correspondences
 from .constrained import register_constrained
 from .gicp import register_small_gicp
 
 if TYPE_CHECKING:
     from ..reference import Reference
 
-__all__ = ["REGISTRATION_TYPES", "Registration", "RegistrationParams", "nearest_correspondences", "register"]
+__all__ = ["REGISTRATION_TYPES", "FitResiduals", "Registration", "RegistrationParams", "nearest_correspondences", "register"]
 
 
 def register(

@@ -13,7 +13,7 @@ from ..observability import DOF_NAMES
 if TYPE_CHECKING:
     from ..reference import Reference
 
-__all__ = ["REGISTRATION_TYPES", "RegistrationParams", "Registration", "nearest_correspondences"]
+__all__ = ["REGISTRATION_TYPES", "RegistrationParams", "FitResiduals", "Registration", "nearest_correspondences"]
 
 REGISTRATION_TYPES = ("GICP", "PLANE_ICP")
 
@@ -68,6 +68,21 @@ class RegistrationParams:
 
 
 @dataclass(frozen=True, eq=False)
+class FitResiduals:
+    """The fine stage's last linearization, for the integrity checks (pallet frame).
+
+    ``points_P``: the matched measured points moved into the pallet frame by the solution;
+    ``ref_index``: their nearest reference points; ``residuals``: signed point-to-plane
+    distances (m); ``weights``: the robust weights the solver gave them.
+    """
+
+    points_P: np.ndarray
+    ref_index: np.ndarray
+    residuals: np.ndarray
+    weights: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Registration:
     """Result of registering a measured frame onto the reference.
 
@@ -78,7 +93,8 @@ class Registration:
     own units). ``fitness``: share of measured points within ``fine_max_correspondence`` of
     a reference point; ``inlier_rmse``: RMS point-to-plane distance of those (m).
     ``converged``: the fine stage met the stop criteria within ``max_iterations``.
-    ``reason``: why the back end gave up (None when it ran to the end).
+    ``reason``: why the back end gave up (None when it ran to the end). ``residuals``: the
+    final linearization (None when the back end gave up).
     """
 
     T_C_P: np.ndarray
@@ -89,6 +105,7 @@ class Registration:
     information: np.ndarray
     num_measured: int
     reason: str | None = None
+    residuals: FitResiduals | None = None
 
 
 def nearest_correspondences(reference: "Reference", points_P: np.ndarray, max_distance: float, num_threads: int):

@@ -16,7 +16,7 @@ import numpy as np
 
 from ...kinematics import se3
 from ..observability import point_to_plane_jacobian
-from .common import Registration, RegistrationParams, nearest_correspondences
+from .common import FitResiduals, Registration, RegistrationParams, nearest_correspondences
 
 if TYPE_CHECKING:
     from ..reference import Reference
@@ -77,7 +77,8 @@ def register_constrained(
             if r.size < 3 * len(free):
                 return failed(f"only {r.size} correspondences within {1000 * max_corr:.0f} mm", float(ok.mean()))
             w = 1.0 / (1.0 + (r / params.robust_scale) ** 2) ** 2 if robust else np.ones_like(r)
-            J6 = point_to_plane_jacobian(u[ok], reference.normals_P[j])
+            u_ok = u[ok]
+            J6 = point_to_plane_jacobian(u_ok, reference.normals_P[j])
             J = J6[:, free]
             Jw = J * w[:, None]
             try:
@@ -105,4 +106,5 @@ def register_constrained(
         inlier_rmse=float(np.sqrt(np.mean(r * r))),
         information=(J6 * w[:, None]).T @ J6,
         num_measured=num_measured,
+        residuals=FitResiduals(u_ok, j, r, w),
     )

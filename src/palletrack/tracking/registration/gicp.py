@@ -12,7 +12,7 @@ import numpy as np
 import small_gicp
 
 from ...kinematics import se3
-from .common import Registration, RegistrationParams, nearest_correspondences
+from .common import FitResiduals, Registration, RegistrationParams, nearest_correspondences
 
 if TYPE_CHECKING:
     from ..reference import Reference
@@ -54,7 +54,7 @@ def register_small_gicp(reference: "Reference", points_Ct: np.ndarray, T_P_Ct: n
     if not np.all(np.isfinite(T)):
         return Registration(T, False, iterations, 0.0, float("nan"), np.zeros((6, 6)), points_Ct.shape[0], reason="non-finite transform")
     u = points_Ct @ T[:3, :3].T + T[:3, 3]
-    ok, _, r = nearest_correspondences(reference, u, params.fine_max_correspondence, params.num_threads)
+    ok, j, r = nearest_correspondences(reference, u, params.fine_max_correspondence, params.num_threads)
     # small_gicp's H is for right perturbations of T_target_source, i.e. in the source frame
     # (Ct); move it to the pallet frame: xi_Ct = Ad(T_Ct_P) xi_P.
     T_C_P = se3.invert(T)
@@ -67,4 +67,5 @@ def register_small_gicp(reference: "Reference", points_Ct: np.ndarray, T_P_Ct: n
         inlier_rmse=float(np.sqrt(np.mean(r * r))) if r.size else float("nan"),
         information=Ad.T @ np.array(result.H) @ Ad,
         num_measured=points_Ct.shape[0],
+        residuals=FitResiduals(u[ok], j, r, np.ones_like(r)),  # small_gicp's own weights are not exposed
     )
