@@ -8,7 +8,13 @@ slide of the estimate, iterations and time. Then the observability of each load'
 reference: eigenvalues of its point-to-plane information in the pallet frame, and how much a
 y or yaw error would move pitch and z through the information's coupling.
 
-Usage: ``.venv/bin/python bench/registration_study.py [--quick]``. The last line is JSON.
+With ``--tall-loads`` it runs issue 14's study instead: tall loads (a 1.0 x 1.0 m box of
+1.0-1.8 m) over the lift range, the fixed crop against the adaptive one, and each integrity
+check's false alarms on the accuracy suite and detections on tall loads and on loads that
+moved on their pallet (docs/notes-track.md quotes its tables).
+
+Usage: ``.venv/bin/python bench/registration_study.py [--quick] [--tall-loads]``. The last
+line is JSON.
 """
 
 from __future__ import annotations
@@ -24,9 +30,24 @@ import numpy as np
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, se3
-from palletrack.synthetic import LOADS, DepthNoise, displaced_case, make_synthetic_camera, pallet_model
+from palletrack.kinematics import ForkState
+from palletrack.synthetic import (
+    ACCURACY_CORNERS,
+    LOADS,
+    DepthNoise,
+    accuracy_random_cases,
+    descent_sequence,
+    displaced_case,
+    displaced_frame,
+    ground_plane,
+    load_model,
+    make_synthetic_camera,
+    pallet_model,
+    tall_load_descent,
+)
 from palletrack.tracking import DOF_NAMES, PalletTracker, tracker_kwargs
-from palletrack.tracking.steps import DenoiseParams
+from palletrack.tracking.extract import pallet_motion
+from palletrack.tracking.integrity import IntegrityParams
 
 CASES = [  # descent m, tilt change deg, relative pitch deg, height offset m
     (0.0, 0, 0, 0.0),
@@ -89,7 +110,10 @@ def coupling(info: np.ndarray) -> dict[str, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer cases (for a smoke run)")
+    ap.add_argument("--tall-loads", action="store_true", help="issue 14: tall loads, adaptive crop, integrity checks")
     args = ap.parse_args(argv)
+    if args.tall_loads:
+        return tall_load_study(args.quick)
     cfg = load_config()
     kin = make_kinematics(cfg)
     p = cfg.pallet
@@ -160,6 +184,171 @@ def main(argv=None) -> int:
               f"pitch {c['pitch_deg_per_deg_yaw']:+.4f}°/° of yaw, z {c['z_mm_per_deg_yaw']:+.3f} mm/° of yaw")
         obs[load] = dict(eigenvalues=[float(x) for x in w], dominant=dom, **c)
     print(json.dumps({"variants": summary, "observability": obs}))
+    return 0
+
+
+# ============================================================================ issue 14
+def would_be_error(tracker: PalletTracker, frame, est) -> float:
+    """Relative-tilt error (deg) of the registration behind ``est``, valid or not (NaN when
+    no registration converged to a pose)."""
+    reg = tracker.last_registration
+    if reg is None or reg.reason is not None or est.reason and not est.reason.startswith("integrity"):
+        return float("nan")
+    kin = tracker.kinematics
+    m = pallet_motion(reg.T_C_P, kin.T_o_rgbd(frame.state), kin.T_C_fork(frame.state), kin.T_fork_pallet, 0.0)
+    return math.degrees(m.relative_tilt - frame.truth.relative_tilt)
+
+
+def run_frames(tracker: PalletTracker, frames, start_index: int = 0) -> list[dict]:
+    """Start on ``frames[start_index]``, update on the rest; one row per update."""
+    f0 = frames[start_index]
+    tracker.start(f0.points_C, f0.state)
+    rows = []
+    for f in frames[start_index + 1 :]:
+        est = tracker.update(f.points_C, f.state)
+        checks = {c.name: (c.failed, c.applicable) for c in est.integrity.checks}
+        rows.append(dict(valid=est.valid, err=would_be_error(tracker, f, est), fitness=est.fitness, rmse=est.inlier_rmse,
+                         score=est.integrity.score, checks=checks, reason=est.reason))
+    return rows
+
+
+def count_checks(rows: list[dict], names=("residuals", "parts")) -> dict:
+    """Per check: frames it failed, frames it could not judge; plus frames by error."""
+    out = {"frames": len(rows), "invalid": int(sum(not r["valid"] for r in rows))}
+    for n in names:
+        out[f"{n}_failed"] = int(sum(r["checks"].get(n, (False, True))[0] for r in rows))
+        out[f"{n}_unjudged"] = int(sum(not r["checks"].get(n, (False, True))[1] for r in rows))
+    return out
+
+
+def tall_load_study(quick: bool) -> int:
+    cfg = load_config()
+    kin = make_kinematics(cfg)
+    p = cfg.pallet
+    cam_intr = make_camera(cfg)
+    base = tracker_kwargs(cfg)
+    fixed = {**base, "crop_settings": replace(base["crop_settings"], adaptive=False), "integrity": IntegrityParams(enabled=False)}
+    adaptive = {**base, "integrity": IntegrityParams(enabled=False)}
+    variants = {"fixed crop (before)": fixed, "adaptive crop": adaptive, "adaptive crop + integrity": base}
+    make = lambda kw: PalletTracker(kin, cam_intr, **kw)
+    noise = DepthNoise.like_simulator(cfg)
+    heights = (1.0, 1.4) if quick else (1.0, 1.2, 1.4, 1.6, 1.8)
+    starts = (0.5, 1.2) if quick else (0.3, 0.5, 0.8, 1.2, 1.5, 1.8)
+    counts = (2, 5) if quick else (2, 5, 10, 20)
+
+    print("== tall loads: a 1.0 x 1.0 m box on the pallet; the fork lowers 0.2 m and tilts to -3 deg while the pallet")
+    print("   pivots on its far edge to -2.8 deg, in N frames (N = 2: one jump); depth noise as in the simulator")
+    print(f"   load heights {heights} m, fork heights at start {starts} m, N {counts}, modes pivot/land")
+    table = {}
+    all_rows = {v: [] for v in variants}
+    for H in heights:
+        model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, H))
+        for h0 in starts:
+            cell = {v: [] for v in variants}
+            extent = None
+            for n in counts:
+                for mode in ("pivot", "land"):
+                    frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=n), model, p.height_m, h0, n, mode))
+                    for v, kw in variants.items():
+                        tr = make(kw)
+                        rows = run_frames(tr, frames)
+                        cell[v] += rows
+                        if v == "adaptive crop":
+                            extent = tr.load_extent
+            table[(H, h0)] = (cell, extent)
+            for v in variants:
+                all_rows[v] += cell[v]
+    print(f"\n{'load m':>6} {'fork m':>6} {'seen top':>9} | " + " | ".join(f"{v:^34}" for v in variants))
+    print(f"{'':>6} {'':>6} {'':>9} | " + " | ".join(f"{'worst valid err, fit/RMSE, invalid':^34}" for _ in variants))
+    summary_rows = []
+    for (H, h0), (cell, extent) in table.items():
+        parts = []
+        for v in variants:
+            valid = [r for r in cell[v] if r["valid"] and math.isfinite(r["err"])]
+            w = max(valid, key=lambda r: abs(r["err"])) if valid else None
+            inv = sum(not r["valid"] for r in cell[v])
+            parts.append(f"{abs(w['err']):6.3f}° {w['fitness']:.2f}/{1000 * w['rmse']:4.1f}mm {inv:3d}/{len(cell[v]):<3d}" if w else f"{'none valid':>22} {inv:3d}/{len(cell[v])}")
+            summary_rows.append(dict(load=H, fork=h0, variant=v, worst_valid_deg=abs(w["err"]) if w else None, invalid=inv, frames=len(cell[v])))
+        top = f"{extent.top:.2f}{'' if extent.top_seen else '*'}" if extent else "-"
+        print(f"{H:6.1f} {h0:6.1f} {top:>9} | " + " | ".join(f"{x:^34}" for x in parts))
+    print("   seen top: the load's extent measured at start (m above the deck); * = cut by the camera's 0.5 m minimum range")
+    for v in variants:
+        bad = [r for r in all_rows[v] if r["valid"] and abs(r["err"]) > 0.25]
+        print(f"   {v}: {len(bad)} valid estimates off by more than 0.25 deg, worst "
+              f"{max((abs(r['err']) for r in all_rows[v] if r['valid']), default=float('nan')):.3f} deg")
+
+    # ---------------------------------------------------------------- each check
+    print("\n== integrity checks: false alarms and detections (frames)")
+    suite = []
+    for sigma in (0.002, 0.005):
+        model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton")
+        state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+        f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=100).render(kin.T_o_rgbd(state0), model, kin.T_o_pallet(state0), [ground_plane()])
+        start = type("F", (), {"points_C": f0, "state": state0})
+        for c in ACCURACY_CORNERS[:: 4 if quick else 1]:
+            f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=1), model, p.height_m, state0, *c)
+            suite += run_frames(make(base), [start, f])
+    for c in accuracy_random_cases(4 if quick else 10, seed=7):
+        c = dict(c)
+        load, sigma, seed = c.pop("load"), c.pop("sigma"), c.pop("seed")
+        model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load=load)
+        state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+        f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=100).render(kin.T_o_rgbd(state0), model, kin.T_o_pallet(state0), [ground_plane()])
+        start = type("F", (), {"points_C": f0, "state": state0})
+        f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=seed), model, p.height_m, state0,
+                            c.pop("descent"), c.pop("tilt_deg"), c.pop("pitch_deg"), c.pop("offset"), **c)
+        suite += run_frames(make(base), [start, f])
+    frames = list(descent_sequence(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=5),
+                                   pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton"), p.height_m,
+                                   descent=0.22, speed=0.1, rate_hz=5.0, surface_pitch=math.radians(-3.0)))
+    suite += run_frames(make(base), frames)
+
+    moved = []  # a load that leans back on its pallet by an angle, or slides 20 mm
+    pallet = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
+    for load in ("carton", "irregular"):
+        lm = load_model(p.length_m, p.width_m, load)
+        x_near = lm.bounds()[0][0]
+        state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+        T0 = kin.T_o_pallet(state0)
+        f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=100).render(kin.T_o_rgbd(state0), pallet, T0, [ground_plane()], others=[(lm, T0)])
+        start = type("F", (), {"points_C": f0, "state": state0})
+        for c in ACCURACY_CORNERS[:: 4 if quick else 2]:
+            for motion in ("lean 0.25", "lean 0.5", "lean 1.0", "lean -0.5", "slide 20 mm"):
+                if motion.startswith("lean"):
+                    edge = se3.translation(x_near, 0.0, 0.0)
+                    T_P_load = edge @ se3.rot_y(-math.radians(float(motion.split()[1]))) @ se3.invert(edge)
+                else:
+                    T_P_load = se3.translation(0.02, 0.0, 0.0)
+                f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=3), pallet, p.height_m, state0, *c,
+                                    others=[(lm, T_P_load)])
+                rows = run_frames(make(base), [start, f])
+                for r in rows:
+                    r["motion"] = motion
+                moved += rows
+
+    def report(name, rows, bins=((0.0, 0.05), (0.05, 0.25), (0.25, 1e9))):
+        print(f"   {name}: {len(rows)} frames")
+        out = {}
+        for lo, hi in bins:
+            sel = [r for r in rows if math.isfinite(r["err"]) and lo <= abs(r["err"]) < hi]
+            if not sel:
+                continue
+            c = count_checks(sel)
+            out[f"{lo}-{hi}"] = c
+            label = f"|err| {lo:.2f}-{hi:.2f}°" if hi < 1e8 else f"|err| > {lo:.2f}°"
+            print(f"     {label:>17}: {c['frames']:4d} frames, residuals failed {c['residuals_failed']:4d}, "
+                  f"parts failed {c['parts_failed']:4d} (could not judge {c['parts_unjudged']:4d}), invalid {c['invalid']:4d}")
+        other = [r for r in rows if not math.isfinite(r["err"])]
+        if other:
+            print(f"     no converged pose: {len(other)} frames (invalid before the checks)")
+        return out
+
+    result = {
+        "suite": report("accuracy suite (false alarms = failures at |err| < 0.05 deg)", suite),
+        "tall": report("tall loads, adaptive crop", all_rows["adaptive crop + integrity"]),
+        "moved_load": report("loads that moved on the pallet (lean back 0.25/0.5/1.0 deg, forward 0.5 deg, slide 20 mm)", moved),
+    }
+    print(json.dumps({"tall_table": summary_rows, "checks": result}))
     return 0
 
 

@@ -52,7 +52,7 @@ class IntegrityParams:
     max_rmse_ratio: float = 2.5
     split_height: float = 0.02
     max_part_disagreement: float = math.radians(0.5)
-    part_sigmas: float = 5.0
+    part_sigmas: float = 10.0
     part_max_sigma: float = math.radians(0.1)
     part_min_points: int = 200
 
@@ -91,7 +91,7 @@ class Check:
 
     @property
     def failed(self) -> bool:
-        return self.applicable and self.value > self.threshold
+        return bool(self.applicable and self.value > self.threshold)
 
 
 @dataclass(frozen=True)

@@ -106,7 +106,7 @@ class PalletTracker:
         self._load_extent: LoadExtent | None = None
         self._last_registration: Registration | None = None
         self._baseline: Baseline | None = None
-        self._T_fork_P_last: np.ndarray | None = None  # last valid estimate of the pallet on the fork
+        self._T_fork_P_last: np.ndarray | None = None  # last fit of the pallet on the fork (the warm start)
         self._inside_fraction = 0.25  # share of the crop window's pixels in the box, learnt per frame
         self._rng = np.random.default_rng(self.seed)
 
@@ -221,13 +221,20 @@ class PalletTracker:
             guesses.append(T_C_fork @ self._T_fork_P_last)
         guesses.append(T_C_P_pred)
         estimate = None
+        flagged = None  # the first fit that met the gates but failed an integrity check
         for T_C_P_guess in guesses:
             estimate = self._attempt(points_C, state, T_C_fork, T_C_P_pred, T_C_P_guess)
             if estimate.valid:
                 break
+            if flagged is None and estimate.integrity.checks:
+                flagged = estimate
         assert estimate is not None
-        if estimate.valid and carried:  # the warm start follows the pallet on the fork
-            self._T_fork_P_last = se3.invert(T_C_fork) @ estimate.T_C_correction @ T_C_P_pred
+        # The warm start follows the pallet on the fork: the last fit that met the gates,
+        # whether or not it passed the integrity checks (it is only where the next frame's
+        # registration starts; that fit is judged on its own, the prediction as fallback).
+        warm = estimate if estimate.valid else flagged
+        if warm is not None and carried:
+            self._T_fork_P_last = se3.invert(T_C_fork) @ warm.T_C_correction @ T_C_P_pred
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ internals
