@@ -9,7 +9,10 @@ Per thread count (1 and 2), each variant runs the whole descent in turn, the ord
 every pass (``--passes``, default 4) so that load from other processes is shared:
 
 - ``tracker``: ``PalletTracker.update`` as configured (the reference's KD-tree and normals
-  built once at ``start``; constrained point-to-plane on small_gicp's KD-tree);
+  built once at ``start``; constrained point-to-plane on small_gicp's KD-tree; adaptive
+  crop and integrity checks on);
+- ``no-checks``: the same with the integrity checks off (``tracker.integrity_checks:
+  false``), to show what they cost;
 - ``open3d``: the same pipeline (same crop, sampling, prediction, extraction) with Open3D's
   point-to-plane ICP (6-DoF, two stages, run to convergence) onto the same fixed reference
   and its normals; Open3D builds the target's KD-tree inside every ``registration_icp``;
@@ -45,7 +48,7 @@ import small_gicp
 from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, se3
 from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, pallet_model
-from palletrack.tracking import PalletTracker, tracker_kwargs
+from palletrack.tracking import IntegrityParams, PalletTracker, tracker_kwargs
 from palletrack.tracking.steps import build_reference, extract, register, sample_crop
 
 
@@ -188,8 +191,8 @@ def main(argv=None) -> int:
     for threads in (1, 2):
         c = load_config(overrides=[f"tracker.num_threads={threads}"])
         kwargs = tracker_kwargs(c)
-        make = lambda: PalletTracker(kin, make_camera(c), **kwargs)
-        variants = {"tracker": make(), "naive": NaiveVariant(make())}
+        make = lambda **changes: PalletTracker(kin, make_camera(c), **{**kwargs, **changes})
+        variants = {"tracker": make(), "no-checks": make(integrity=IntegrityParams(enabled=False)), "naive": NaiveVariant(make())}
         if o3d is not None:
             o3d.utility.set_max_threads(threads)
             variants["open3d"] = Open3DVariant(make(), o3d)
@@ -207,7 +210,7 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     est = v.update(f.points_C, f.state)
                     times[name].append(1000.0 * (time.perf_counter() - t0))
-                    if name == "tracker" and not est.valid:
+                    if name in ("tracker", "no-checks") and not est.valid:
                         invalid[name] += 1
                         continue
                     errs[name].append((abs(math.degrees(est.relative_tilt - f.truth.relative_tilt)),
@@ -225,6 +228,9 @@ def main(argv=None) -> int:
     ratio = lambda name, th=2: (results[f"{name}/{th}"]["median_ms"] / results[f"tracker/{th}"]["median_ms"]) if f"{name}/{th}" in results else None
     print(f"\nratios of medians (variant / tracker): naive {ratio('naive', 1):.2f} (1 thread), {ratio('naive'):.2f} (2 threads)"
           + (f"; open3d {ratio('open3d', 1):.2f} (1 thread), {ratio('open3d'):.2f} (2 threads)" if o3d is not None else "; open3d n/a"))
+    print(f"integrity checks: tracker / no-checks median {results['tracker/1']['median_ms'] / results['no-checks/1']['median_ms']:.3f} (1 thread), "
+          f"{ours['median_ms'] / results['no-checks/2']['median_ms']:.3f} (2 threads); "
+          f"{ours['median_ms'] - results['no-checks/2']['median_ms']:+.2f} ms per update with 2 threads")
     print(f"goal: update() median <= 10 ms with 2 threads: {'met' if ours['median_ms'] <= 10.0 else 'NOT met'} ({ours['median_ms']:.2f} ms)")
     summary = {
         "update_median_ms": round(ours["median_ms"], 3),
@@ -240,6 +246,10 @@ def main(argv=None) -> int:
         "naive_median_ms": round(results["naive/2"]["median_ms"], 3),
         "naive_ratio": round(ratio("naive"), 2),
         "naive_ratio_1thread": round(ratio("naive", 1), 2),
+        "no_checks_median_ms": round(results["no-checks/2"]["median_ms"], 3),
+        "checks_cost_ms": round(ours["median_ms"] - results["no-checks/2"]["median_ms"], 3),
+        "checks_ratio": round(ours["median_ms"] / results["no-checks/2"]["median_ms"], 3),
+        "checks_ratio_1thread": round(results["tracker/1"]["median_ms"] / results["no-checks/1"]["median_ms"], 3),
         "max_tilt_err_deg": round(ours["max_tilt_err_deg"], 4),
         "max_height_err_mm": round(ours["max_height_err_mm"], 3),
         "invalid_frames": ours["invalid"],

@@ -15,7 +15,8 @@ def test_bench_prints_figures_and_a_json_last_line():
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     summary = json.loads(lines[-1])
-    for key in ("update_median_ms", "update_p95_ms", "threads", "open3d_ratio", "naive_ratio", "update_median_ms_1thread"):
+    for key in ("update_median_ms", "update_p95_ms", "threads", "open3d_ratio", "naive_ratio", "update_median_ms_1thread",
+                "no_checks_median_ms", "checks_ratio"):
         assert key in summary
     assert summary["threads"] == 2 and summary["update_median_ms"] > 0 and summary["naive_ratio"] > 0
     assert summary["invalid_frames"] == 0 and summary["max_tilt_err_deg"] < 0.05

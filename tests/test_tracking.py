@@ -310,6 +310,12 @@ def test_make_tracker_builds_from_the_config():
     assert tracker.num_points == 6000 and tracker.registration.num_threads == 1
     assert tracker.registration.locked_dofs == ("y",)
     assert tracker.registration.rotation_epsilon == pytest.approx(math.radians(cfg.tracker.rotation_epsilon_deg))
+    # issue 14's keys: adaptive crop and integrity checks on by default, each can be switched off
+    assert tracker.crop_settings.adaptive and tracker.integrity.enabled
+    off = make_tracker(load_config(overrides=["tracker.adaptive_crop=false", "tracker.integrity_checks=false",
+                                              "tracker.integrity_max_part_deg=1.0"]))
+    assert not off.crop_settings.adaptive and not off.integrity.enabled
+    assert off.integrity.max_part_disagreement == pytest.approx(math.radians(1.0))
 
 
 def test_config_rejects_locks_with_gicp_and_unknown_dofs():

@@ -153,6 +153,15 @@ class TrackerConfig(ConfigModel):
     max_correction_m: float = PosFloat
     max_correction_deg: float = Field(gt=0.0, le=90.0)
     warm_start: bool
+    # issue 14: crop to the load's measured extent (else to crop_above_top_m), searched up to
+    # crop_column_height_m above the deck, kept up to its top + load_margin_m
+    adaptive_crop: bool = True
+    crop_column_height_m: float = Field(default=2.5, gt=0.0)
+    load_margin_m: float = Field(default=0.05, ge=0.0)
+    # integrity checks (tracking.integrity); a failed check makes the estimate invalid
+    integrity_checks: bool = True
+    integrity_max_rmse_ratio: float = Field(default=2.5, gt=1.0)
+    integrity_max_part_deg: float = Field(default=0.5, gt=0.0)
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":

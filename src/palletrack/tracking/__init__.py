@@ -15,8 +15,11 @@ A malformed cloud or state raises :class:`MalformedInput`; a bad frame gives
 
 from __future__ import annotations
 
+import math
+
 from .crop import LoadExtent
 from .estimate import TrackingEstimate
+from .integrity import Integrity, IntegrityParams
 from .frame import Frame
 from .steps import (
     DOF_NAMES,
@@ -48,6 +51,8 @@ __all__ = [
     "TooFewPoints",
     "CropSettings",
     "LoadExtent",
+    "Integrity",
+    "IntegrityParams",
     "Gates",
     "make_tracker",
     "tracker_kwargs",
@@ -86,6 +91,9 @@ def tracker_kwargs(cfg) -> dict:
             margin=t.crop_margin_m,
             track_margin=t.track_margin_m,
             denoise=DenoiseParams(t.denoise_jump_m, t.denoise_min_support) if t.denoise_jump_m > 0 else None,
+            adaptive=t.adaptive_crop,
+            column_height=t.crop_column_height_m,
+            load_margin=t.load_margin_m,
         ),
         registration=RegistrationParams(
             registration_type=t.registration_type,
@@ -107,6 +115,11 @@ def tracker_kwargs(cfg) -> dict:
             max_correction_rotation=t.max_correction,
         ),
         warm_start=t.warm_start,
+        integrity=IntegrityParams(
+            enabled=t.integrity_checks,
+            max_rmse_ratio=t.integrity_max_rmse_ratio,
+            max_part_disagreement=math.radians(t.integrity_max_part_deg),
+        ),
     )
 
 
