@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     # OpenMP threads (small_gicp) that spin while waiting steal the core the simulator and
-    # the other tracker thread need; measured in bench/tracker.py (README, "Tracker").
+    # the other tracker thread need; measured in bench/tracker.py (docs/benchmarks.md).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .config import ConfigError
 
