@@ -23,17 +23,6 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 PAPER = [f"paper-sim-{i}" for i in range(1, 5)] + [f"paper-truck-{i}" for i in range(1, 5)]
 EXTRA = ["flat-carton", "up-5deg-carton", "bed-down-cage"]
-PHASES = ("lowering", "aligning", "withdrawing")
-
-
-def phase_times(events, t_end):
-    """Seconds spent in each phase, from the controller's (t, event) log."""
-    marks = [(t, e) for t, e in events if e in PHASES + ("done",) or e.startswith("halted")]
-    out = {p: 0.0 for p in PHASES}
-    for (t0, e0), (t1, _) in zip(marks, marks[1:] + [(t_end, "end")]):
-        if e0 in out:
-            out[e0] += t1 - t0
-    return out
 
 
 def one(job):
@@ -43,11 +32,10 @@ def one(job):
 
     sets = [f"controller.mode={mode}", f"camera.rate_hz={rate}", "tracker.num_threads=1"]
     r = run_scenario(load_config(), name, seed=seed, extra_overrides=sets).record
-    t_end = r.unload_time_s if r.unload_time_s is not None else r.sim_time_s
     return {
         "scenario": name, "seed": seed, "mode": mode, "rate_hz": rate, "controller": r.controller,
         "outcome": r.outcome, "halt_reason": r.halt_reason, "unload_s": r.unload_time_s, "drag_mm": r.drag_mm,
-        "final_true_rel_deg": r.final_true_relative_tilt_deg, "phases": phase_times(r.events, t_end),
+        "final_true_rel_deg": r.final_true_relative_tilt_deg, "phases": r.phase_s,
         "wall_s": r.wall_time_s,
     }
 

@@ -104,3 +104,14 @@ def test_record_json_has_the_stable_keys_and_no_nan():
                           "outcome_reason": "the controller reported done with the tines still 262 mm inside"})
     assert "paper-truck-1 (proposed) unsafe: the controller reported done" in results_table([rec, unsafe])
     assert "no OpenGL context" in table
+
+
+def test_phase_times_split_the_unload_and_count_a_return_to_lowering():
+    from palletrack.experiments.records import phase_times
+
+    events = [(0.0, "lowering"), (0.1, "tracking started"), (5.16, "aligning"), (5.2, "lowering"), (6.0, "aligning"),
+              (6.5, "withdrawing"), (17.5, "done"), (18.0, "not a phase")]
+    t = phase_times(events, 19.0)
+    assert t == {"lowering": pytest.approx(5.16 + 0.8), "aligning": pytest.approx(0.04 + 0.5), "withdrawing": pytest.approx(11.0)}
+    halted = phase_times([(0.0, "lowering"), (3.0, "halted: wedged")], 9.0)
+    assert halted == {"lowering": 3.0, "aligning": 0.0, "withdrawing": 0.0}

@@ -9,7 +9,6 @@ motion. :func:`run_faults` runs the table (in a process pool), :func:`fault_tabl
 
 from __future__ import annotations
 
-import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -86,8 +85,8 @@ def run_fault(case: FaultCase, scenario: str, seed: int | None = None) -> FaultR
         outcome=rec.outcome,
         halt_reason=rec.halt_reason,
         drag_mm=rec.drag_mm,
-        truck_travel_m=getattr(rec, "truck_travel_m", None),
-        distance_bound_m=getattr(rec, "withdraw_distance_bound_m", None),
+        truck_travel_m=rec.truck_travel_m,
+        distance_bound_m=rec.withdraw_distance_bound_m,
         halt_time_s=t_halt,
         stop_delay_s=delay,
         symptom_ok=ok,
@@ -117,6 +116,3 @@ def fault_table(runs: list[FaultRun]) -> str:
         lines.append(f"| {r.fault} | {r.scenario} | {r.outcome} | {r.drag_mm:.1f} | {reason} | {stop} |")
     return "\n".join(lines)
 
-
-def _finite(v) -> bool:
-    return v is not None and math.isfinite(v)

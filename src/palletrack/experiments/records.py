@@ -5,7 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["DRAG_LIMIT_M", "OUTCOMES", "RunRecord", "classify"]
+__all__ = ["DRAG_LIMIT_M", "OUTCOMES", "PHASES", "RunRecord", "classify", "phase_times"]
+
+#: The phases an unload time is broken into (``RunRecord.phase_s``).
+PHASES = ("lowering", "aligning", "withdrawing")
 
 #: The pallet moved more than this on the surface during withdrawal: it was dragged.
 DRAG_LIMIT_M = 0.005
@@ -39,6 +42,9 @@ class RunRecord:
     truck_travel_m: float = 0.0  # true chassis travel during withdrawal
     camera_backend: str | None = None  # "renderer" | "raycast"
     camera_fallback_reason: str | None = None  # why "auto" ray cast instead of rendering
+    withdraw_distance_bound_m: float | None = None  # the controller's bound on withdrawal travel
+    phase_s: dict[str, float] = field(default_factory=dict)  # seconds in each of PHASES
+    controller_mode: str = "paper"  # controller.mode
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -50,6 +56,17 @@ class RunRecord:
 
 
 OUTCOMES = ("completed", "halted", "dragged", "timeout", "unsafe")
+
+
+def phase_times(events, t_end: float) -> dict[str, float]:
+    """Seconds spent in each of :data:`PHASES`, from the controller's ``(t, event)`` log
+    (phase changes are events named after the phase), up to DONE, a halt or ``t_end``."""
+    marks = [(t, e) for t, e in events if e in PHASES or e == "done" or e.startswith("halted")]
+    out = {p: 0.0 for p in PHASES}
+    for (t0, e0), (t1, _) in zip(marks, marks[1:] + [(t_end, "end")]):
+        if e0 in out:
+            out[e0] += round(t1 - t0, 6)
+    return out
 
 
 def classify(

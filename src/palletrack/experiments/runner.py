@@ -21,7 +21,7 @@ from ..kinematics import make_kinematics
 from ..tracking import make_tracker
 from .estimates import EstimateLog, EstimateRecorder
 from .plots import plot_run, plot_summary
-from .records import RunRecord, classify
+from .records import RunRecord, classify, phase_times
 
 if TYPE_CHECKING:
     from ..sim import EpisodeLog
@@ -79,12 +79,21 @@ def run_scenario(
         env.close()
     wall = time.perf_counter() - wall0
     estimates = recorder.estimates()
-    record = summarize(log, estimates, kind, name, wall, ctl.events)
+    wd = ctl.mem.withdrawal
+    bound = round(wd.distance_bound, 4) if wd is not None else None
+    record = summarize(log, estimates, kind, name, wall, ctl.events, bound, ctl.params.mode)
     return RunResult(record, log, estimates, cfg)
 
 
 def summarize(
-    log: EpisodeLog, est: EstimateLog, kind: str, name: str, wall: float, events: Sequence[tuple[float, str]] = ()
+    log: EpisodeLog,
+    est: EstimateLog,
+    kind: str,
+    name: str,
+    wall: float,
+    events: Sequence[tuple[float, str]] = (),
+    withdraw_bound: float | None = None,
+    mode: str = "paper",
 ) -> RunRecord:
     """The run's record from its log (truth, commands) and the controller's estimates."""
     f = log.final_truth
@@ -124,6 +133,9 @@ def summarize(
         truck_travel_m=round(log.truck_travel_m, 4),
         camera_backend=log.camera_backend,
         camera_fallback_reason=log.camera_fallback_reason,
+        withdraw_distance_bound_m=withdraw_bound,
+        phase_s=phase_times(events, float(log.t[-1])),
+        controller_mode=mode,
     )
 
 

@@ -14,7 +14,7 @@ def _f(v, fmt: str) -> str:
 def results_table(records: list[RunRecord]) -> str:
     head = (
         f"{'scenario':<14} {'ctrl':<8} {'outcome':<10} {'drag mm':>8} {'fork tilt°':>10} "
-        f"{'true rel°':>9} {'est rel°':>8} {'err RMS°':>8} {'track Hz':>8} {'ICP ms':>6} {'unload s':>8}"
+        f"{'true rel°':>9} {'est rel°':>8} {'err RMS°':>8} {'track Hz':>8} {'ICP ms':>6} {'unload s':>8} {'lower':>6} {'align':>6} {'withdr':>6}"
     )
     lines = [head, "-" * len(head)]
     reasons = []
@@ -23,7 +23,9 @@ def results_table(records: list[RunRecord]) -> str:
             f"{r.scenario:<14} {r.controller:<8} {r.outcome:<10} {_f(r.drag_mm, '8.1f')} "
             f"{_f(r.final_fork_tilt_deg, '10.2f')} {_f(r.final_true_relative_tilt_deg, '9.2f')} "
             f"{_f(r.final_estimated_relative_tilt_deg, '8.2f')} {_f(r.tilt_error_rms_deg, '8.3f')} "
-            f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.tracker_latency_median_ms, '6.1f')} {_f(r.unload_time_s, '8.1f')}"
+            f"{_f(r.tracking_rate_hz, '8.1f')} {_f(r.tracker_latency_median_ms, '6.1f')} {_f(r.unload_time_s, '8.1f')} "
+            f"{_f(r.phase_s.get('lowering'), '6.1f')} {_f(r.phase_s.get('aligning'), '6.1f')} "
+            f"{_f(r.phase_s.get('withdrawing'), '6.1f')}"
         )
         if r.outcome_reason:
             reasons.append(f"  {r.scenario} ({r.controller}) {r.outcome}: {r.outcome_reason}")
