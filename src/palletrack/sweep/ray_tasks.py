@@ -1,0 +1,76 @@
+"""The Ray backend: the same runs as Ray tasks, on a local Ray instance or a cluster.
+
+Each run is one task (``num_cpus=1``, no retries: a run that fails is a result, not
+something to hide by re-running). At most as many tasks are in flight as there are CPUs
+(or ``workers``), so a task's time limit counts from about when it starts; a task past its
+limit is cancelled with ``force=True`` (its worker process is killed). If Ray is already
+initialized (a test, a notebook) that instance is used and left running; otherwise one is
+started (``address`` None: a local instance of ``workers`` CPUs; else that cluster's
+address, e.g. ``auto`` or ``ray://host:10001``) and shut down at the end. On a cluster every
+node needs palletrack installed with the ``sim`` extra.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterable, Iterator
+
+from .errors import SweepError
+from .execute import WORKER_ENV, RunFn, execute, failure
+from .sampling import RunTask
+
+__all__ = ["import_ray", "run_ray"]
+
+
+def import_ray():
+    try:
+        import ray
+    except ModuleNotFoundError as exc:
+        if exc.name != "ray":  # installed but broken: a real error
+            raise
+        raise SweepError("the ray backend needs ray, not installed: pip install 'palletrack[ray]'") from None
+    return ray
+
+
+def run_ray(
+    tasks: Iterable[RunTask], run_fn: RunFn, workers: int | None, time_limit_s: float, address: str | None = None
+) -> Iterator[dict]:
+    ray = import_ray()
+    started_here = False
+    if not ray.is_initialized():
+        kwargs = dict(include_dashboard=False, runtime_env={"env_vars": dict(WORKER_ENV)}, log_to_driver=False)
+        if address is None:
+            kwargs["num_cpus"] = workers
+        ray.init(address=address, **kwargs)
+        started_here = True
+    remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+    slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    pending = list(tasks)[::-1]
+    inflight: dict = {}  # ObjectRef -> (task, start time)
+    try:
+        while pending or inflight:
+            while pending and len(inflight) < slots:
+                task = pending.pop()
+                inflight[remote.remote(run_fn, task)] = (task, time.monotonic())
+            next_deadline = min(t0 + time_limit_s for _, t0 in inflight.values())
+            timeout = max(0.0, min(next_deadline - time.monotonic(), 5.0))
+            done, _ = ray.wait(list(inflight), num_returns=1, timeout=timeout)
+            for ref in done:
+                task, t0 = inflight.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # the worker crashed or the task was lost
+                    lines = str(exc).strip().splitlines() or [type(exc).__name__]
+                    result = failure(task, f"{type(exc).__name__}: {lines[-1]}", time.monotonic() - t0)
+                yield result
+            now = time.monotonic()
+            for ref, (task, t0) in list(inflight.items()):
+                if now - t0 > time_limit_s:
+                    ray.cancel(ref, force=True)
+                    del inflight[ref]
+                    yield failure(task, f"exceeded the per-run time limit of {time_limit_s:g} s (killed)", now - t0)
+    finally:
+        for ref in inflight:
+            ray.cancel(ref, force=True)
+        if started_here:
+            ray.shutdown()

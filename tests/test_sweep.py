@@ -1,0 +1,376 @@
+"""palletrack.sweep without real simulations: spec, draws, store, backends' error rows, CLI,
+report. The runs here are module-level fakes (the spawned workers import this module)."""
+
+import argparse
+import json
+import os
+import shlex
+import time
+from dataclasses import replace
+
+import pytest
+import yaml
+
+from palletrack.sweep.errors import SpecError, SweepError
+from palletrack.sweep.feasibility import feasibility
+from palletrack.sweep.runner import run_sweep
+from palletrack.sweep.sampling import WORKER_OVERRIDES, draw_run, format_value, rerun_command
+from palletrack.sweep.spec import load_spec, parse_spec
+from palletrack.sweep.store import ResultsStore, read_rows
+
+MINI = """
+version: 1
+seed: 3
+runs: 6
+run_time_limit_s: 30
+scenario: {fixed: flat-carton}
+controller: {choice: [proposed, none]}
+parameters:
+  sim.surface.direction: {choice: [up, down]}
+  sim.floor.angle_deg: {uniform: [0.0, 6.0], digits: 2}
+faults:
+  tilt_bias:
+    probability: 0.5
+    set: {sim.faults.tilt_sensor_bias_deg: {uniform: [-1.0, 1.0], digits: 3}}
+"""
+
+
+def mini(**changes):
+    return replace(parse_spec(MINI), **changes)
+
+
+# --- fake runs (module level: picklable for the spawned workers) -------------------------
+
+
+def fake_run(task):
+    return {"outcome": ["completed", "halted", "dragged"][task.index % 3], "halt_reason": f"reason {task.index}",
+            "drag_mm": 9.0 if task.index % 3 == 2 else 0.0, "unload_time_s": 10.0 + task.index, "sim_time_s": 12.0}
+
+
+def raising_run(task):
+    if task.index == 1:
+        raise RuntimeError(f"tracker exploded in run {task.index}")
+    return fake_run(task)
+
+
+def hanging_run(task):
+    if task.index == 1:
+        time.sleep(120)
+    return fake_run(task)
+
+
+def dying_run(task):
+    if task.index == 1:
+        os._exit(7)
+    return fake_run(task)
+
+
+@pytest.fixture(scope="module")
+def default_spec():
+    return load_spec()
+
+
+# --- spec --------------------------------------------------------------------------------
+
+
+def test_default_spec_covers_the_issue_factors(default_spec):
+    keys = {p.key for p in default_spec.parameters}
+    for key in ["sim.surface.kind", "sim.surface.direction", "sim.floor.angle_deg", "sim.bed.angle_with_loads_deg",
+                "sim.bed.angle_with_pallet_deg", "sim.load.kind", "sim.load.carton.mass_kg",
+                "sim.contact.tine_friction", "sim.contact.surface_friction", "sim.initial.pallet_clearance_m",
+                "camera.rate_hz", "sim.camera.noise_sigma_m", "sim.sensors.tilt_noise_deg",
+                "sim.sensors.odometry_noise_fraction"]:
+        assert key in keys
+    fault_keys = {p.key for f in default_spec.faults for p in f.parameters}
+    for key in ["odometry_freeze_at_s", "odometry_scale", "limit_switch_stuck", "camera_dropout_s", "camera_freeze_s",
+                "camera_latency_s", "state_dropout_s", "state_clock_offset_s", "tilt_sensor_bias_deg",
+                "camera_pitch_error_deg", "camera_xyz_error_m", "mast_slope_error", "pallet_offset_m",
+                "pallet_yaw_deg"]:
+        assert f"sim.faults.{key}" in fault_keys
+    assert {"proposed", "none"} <= set(default_spec.controller.values)
+    assert default_spec.runs >= 500
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"parameters": {"sim.floor.angel_deg": {"uniform": [0, 1]}}}, "parameters.sim.floor.angel_deg: not a config key"),
+        ({"parameters": {"sim.floor": {"fixed": 1}}}, "parameters.sim.floor: not a config key"),
+        ({"faults": {"x": {"probability": 0.1, "set": {"sim.faults.nope": {"fixed": 1}}}}},
+         "faults.x.set.sim.faults.nope: not a config key"),
+        ({"parameters": {"sim.floor.angle_deg": {"uniform": [3, 1]}}}, "parameters.sim.floor.angle_deg.uniform: lo 3 > hi 1"),
+        ({"parameters": {"sim.floor.angle_deg": {"uniform": [0, 1], "fixed": 2}}}, "needs exactly one of"),
+        ({"parameters": {"sim.load.kind": {"choice": ["none", "carton"], "weights": [1]}}},
+         "parameters.sim.load.kind.weights: must be 2 numbers"),
+        ({"parameters": {"sim.floor.angle_deg": {"uniform": [0, 1], "when": {"sim.load.kind": "carton"}}}},
+         "when: sim.load.kind is not an earlier parameter"),
+        ({"parameters": {"camera.rate_hz": {"uniform": [5, 30], "snap": "physics_period", "digits": 1}}},
+         "digits would undo the snap"),
+        ({"parameters": {"sim.floor.angle_deg": {"uniform": [0, 1], "rounding": 2}}},
+         "parameters.sim.floor.angle_deg.rounding: unknown option"),
+        ({"controller": {"choice": ["proposed", "pid"]}}, "controller: 'pid' is not a controller kind"),
+        ({"faults": {"a": {"probability": 0.7, "set": {"sim.faults.odometry_scale": {"fixed": 2.0}}},
+                     "b": {"probability": 0.5, "set": {"sim.faults.tilt_sensor_bias_deg": {"fixed": 1.0}}}}},
+         "faults: probabilities add up to 1.2 > 1"),
+        ({"runs": 0}, "runs: must be an integer >= 1"),
+        ({"sede": 1}, "sede: unknown key"),
+    ],
+)
+def test_spec_errors_name_the_key(change, message):
+    data = yaml.safe_load(MINI)
+    data.update(change)
+    with pytest.raises(SpecError) as err:
+        parse_spec(yaml.safe_dump(data))
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_spec_hash_ignores_runs_but_not_seed_or_values():
+    a = parse_spec(MINI)
+    assert parse_spec(MINI.replace("runs: 6", "runs: 600")).hash == a.hash
+    assert a.with_seed(4).hash != a.hash
+    assert parse_spec(MINI.replace("[0.0, 6.0]", "[0.0, 5.0]")).hash != a.hash
+
+
+# --- draws -------------------------------------------------------------------------------
+
+
+def test_draws_depend_only_on_seed_and_index(cfg):
+    spec = mini()
+    forward = [draw_run(spec, cfg, i) for i in range(6)]
+    backward = [draw_run(spec, cfg, i) for i in reversed(range(6))][::-1]
+    assert [d.task for d in forward] == [d.task for d in backward]
+    assert len({d.task.overrides for d in forward}) == 6  # not all the same draw
+    assert draw_run(spec.with_seed(4), cfg, 2).task != forward[2].task
+    # adding a parameter leaves what the others draw unchanged
+    more = parse_spec(MINI.replace("parameters:\n", "parameters:\n  sim.contact.tine_friction: {uniform: [0.3, 0.5]}\n"))
+    d0, d1 = forward[4], draw_run(more, cfg, 4)
+    assert d1.values["sim.floor.angle_deg"] == d0.values["sim.floor.angle_deg"]
+    assert d1.task.seed == d0.task.seed and d1.fault == d0.fault
+
+
+def test_default_draws_are_valid_configs_with_rates_on_the_physics_step(cfg, default_spec):
+    from palletrack.config import steps_per_period
+    from palletrack.sim import scenario_config
+
+    for i in range(40):
+        d = draw_run(default_spec, cfg, i)
+        c = scenario_config(cfg, d.task.scenario, d.task.overrides)  # what `simulate --set` would load
+        steps_per_period(c.sim.physics_hz, c.camera.rate_hz, "camera.rate_hz")
+        assert 5.0 <= c.camera.rate_hz <= 30.0
+        assert c.tracker.num_threads == 1 and c.sim.tracker_latency_s is not None
+        assert d.factors["camera_rate_hz"] == pytest.approx(c.camera.rate_hz, abs=1e-3)
+        assert (d.fault == "none") == (c.sim.faults == cfg.sim.faults)
+
+
+def test_invalid_draws_are_drawn_again_and_a_hopeless_spec_fails(cfg):
+    # a bed must sink further under our pallet than under the others: half of these draws fail
+    text = MINI.replace("  sim.floor.angle_deg", "  sim.surface.kind: {fixed: bed}\n"
+                        "  sim.bed.angle_with_loads_deg: {uniform: [0.0, 4.0], digits: 2}\n"
+                        "  sim.bed.angle_with_pallet_deg: {uniform: [0.0, 4.0], digits: 2}\n  sim.floor.angle_deg")
+    draws = [draw_run(parse_spec(text), cfg, i) for i in range(8)]
+    assert max(d.attempts for d in draws) > 1
+    assert all(d.values["sim.bed.angle_with_pallet_deg"] > d.values["sim.bed.angle_with_loads_deg"] for d in draws)
+    hopeless = MINI.replace("  sim.floor.angle_deg", "  sim.bed.angle_with_loads_deg: {fixed: 8.0}\n  sim.floor.angle_deg")
+    with pytest.raises(SpecError, match="run 0: no draw the config accepts in 20 attempts; last: sim.bed"):
+        draw_run(parse_spec(hopeless), cfg, 0)
+
+
+@pytest.mark.parametrize("value", [1e-05, 0.1, 28.571428571428573, 3, "on", "off", "bed", None, True,
+                                   [0.01, -0.02, 1e-07], [1.5, 3.0]])
+def test_override_values_survive_yaml(value):
+    text = format_value(value)
+    assert yaml.safe_load(text) == value
+
+
+def test_rerun_command_is_what_simulate_parses(cfg):
+    from palletrack.cli import build_parser
+
+    d = draw_run(load_spec(), cfg, 11)
+    t = d.task
+    args = build_parser().parse_args(shlex.split(rerun_command(t.scenario, t.controller, t.seed, t.overrides))[1:])
+    assert (args.command, args.scenario, args.controller, args.seed) == ("simulate", t.scenario, t.controller, t.seed)
+    assert tuple(args.overrides) == t.overrides
+    assert all(f"{k}={v}" in t.overrides for k, v in WORKER_OVERRIDES.items())
+
+
+@pytest.mark.parametrize(
+    "overrides, feasible, tilt",
+    [
+        (["sim.surface.kind=floor", "sim.floor.angle_deg=6.0", "sim.surface.direction=up"], True, -6.0),
+        (["sim.surface.kind=floor", "sim.floor.angle_deg=3.0", "sim.surface.direction=down"], True, 3.0),
+        (["sim.surface.kind=bed", "sim.bed.angle_with_loads_deg=5.5", "sim.bed.angle_with_pallet_deg=6.5",
+          "sim.surface.direction=up"], False, -6.5),
+        (["sim.surface.kind=floor", "sim.floor.angle_deg=5.0", "truck.tilt_range_deg=[-6, 4]",
+          "sim.surface.direction=down"], False, 5.0),
+    ],
+)
+def test_feasibility_rule(overrides, feasible, tilt):
+    from palletrack.config import load_config
+
+    f = feasibility(load_config(overrides=overrides))
+    assert f.feasible is feasible and f.required_tilt_deg == pytest.approx(tilt)
+    assert (f.reason is None) == feasible
+    if not feasible:
+        assert f"{tilt:+.2f} deg" in f.reason and "truck.tilt_range_deg" in f.reason
+
+
+# --- store, resume -----------------------------------------------------------------------
+
+
+def test_torn_last_line_is_cut_off_on_resume(tmp_path):
+    spec = mini()
+    store = ResultsStore(tmp_path)
+    store.open(spec, 6, resume=False)
+    store.append({"index": 0, "spec_hash": spec.hash, "outcome": "completed"})
+    store.close()
+    with open(tmp_path / "runs.jsonl", "a") as f:
+        f.write('{"index": 1, "spec_ha')  # killed mid-write
+    assert [r["index"] for r in read_rows(tmp_path)[0]] == [0]
+    store = ResultsStore(tmp_path)
+    assert [r["index"] for r in store.open(spec, 6, resume=True)] == [0]
+    store.append({"index": 1, "spec_hash": spec.hash, "outcome": "halted"})
+    store.close()
+    assert [json.loads(line)["index"] for line in (tmp_path / "runs.jsonl").read_text().splitlines()] == [0, 1]
+
+
+class _Interrupt:
+    """A progress sink that interrupts the sweep after ``after`` rows (like Ctrl-C)."""
+
+    def __init__(self, after):
+        self.after, self.seen = after, 0
+
+    def start(self, total, done, counts):
+        self.total, self.done = total, done
+
+    def update(self, row, counts):
+        self.seen += 1
+        if self.seen == self.after:
+            raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+def test_resume_after_an_interruption_runs_only_the_rest(tmp_path):
+    spec = mini()
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out=tmp_path, workers=2, run_fn=fake_run, progress=_Interrupt(after=2))
+    first = (tmp_path / "runs.jsonl").read_bytes()
+    assert len(read_rows(tmp_path)[0]) == 2
+    bar = _Interrupt(after=99)
+    s = run_sweep(spec, out=tmp_path, workers=2, run_fn=fake_run, resume=True, progress=bar)
+    assert (s.done_before, s.ran, bar.done, bar.total) == (2, 4, 2, 6)
+    rows, _ = read_rows(tmp_path)  # raises if a run is stored twice
+    assert sorted(r["index"] for r in rows) == list(range(6))
+    assert (tmp_path / "runs.jsonl").read_bytes().startswith(first)  # finished runs untouched
+    # a larger --n extends the same sweep
+    s = run_sweep(spec, out=tmp_path, n=8, workers=2, run_fn=fake_run, resume=True)
+    assert (s.done_before, s.ran) == (6, 2)
+    assert json.loads((tmp_path / "sweep.json").read_text())["runs"] == 8
+
+
+def test_resume_refuses_a_changed_spec_and_a_fresh_start_refuses_a_used_dir(tmp_path):
+    run_sweep(mini(), out=tmp_path, n=2, workers=1, run_fn=fake_run)
+    with pytest.raises(SweepError, match="--resume: the spec differs"):
+        run_sweep(parse_spec(MINI.replace("[0.0, 6.0]", "[0.0, 5.0]")), out=tmp_path, resume=True, run_fn=fake_run)
+    with pytest.raises(SweepError, match="seed 9 vs 3"):
+        run_sweep(mini(), out=tmp_path, resume=True, seed=9, run_fn=fake_run)
+    with pytest.raises(SweepError, match="already holds a sweep .*pass --resume"):
+        run_sweep(mini(), out=tmp_path, run_fn=fake_run)
+
+
+# --- error rows --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "run_fn, limit, error",
+    [
+        (raising_run, 30.0, "RuntimeError: tracker exploded in run 1"),
+        (hanging_run, 8.0, "exceeded the per-run time limit of 8 s (killed)"),
+        (dying_run, 30.0, "worker process died (exit code 7)"),
+    ],
+)
+def test_a_failing_run_is_an_error_row_and_the_sweep_goes_on(tmp_path, run_fn, limit, error):
+    t0 = time.monotonic()
+    s = run_sweep(mini(run_time_limit_s=limit), out=tmp_path, n=4, workers=2, run_fn=run_fn)
+    rows = {r["index"]: r for r in read_rows(tmp_path)[0]}
+    assert sorted(rows) == [0, 1, 2, 3] and s.counts["error"] == 1
+    assert rows[1]["outcome"] == "error" and rows[1]["error"] == error and rows[1]["record"] is None
+    assert rows[1]["command"].startswith("palletrack simulate flat-carton --controller ")
+    assert [rows[i]["outcome"] for i in (0, 2, 3)] == ["completed", "dragged", "completed"]
+    if run_fn is raising_run:
+        assert "Traceback" in rows[1]["traceback"] and "raising_run" in rows[1]["traceback"]
+    if run_fn is hanging_run:
+        assert limit <= rows[1]["wall_time_s"] < limit + 10.0
+        assert time.monotonic() - t0 < 60.0  # the hung worker was killed, not waited for
+
+
+def test_unknown_backend_and_missing_ray_are_one_line_errors(tmp_path, monkeypatch):
+    import builtins
+
+    with pytest.raises(SweepError, match="unknown backend 'dask'"):
+        run_sweep(mini(), out=tmp_path, backend="dask")
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray":
+            raise ModuleNotFoundError("No module named 'ray'", name="ray")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(SweepError, match=r"^the ray backend needs ray, not installed: pip install 'palletrack\[ray\]'$"):
+        run_sweep(mini(), out=tmp_path, backend="ray")
+    assert not (tmp_path / "sweep.json").exists()
+
+
+# --- CLI and report ----------------------------------------------------------------------
+
+
+def _parser():
+    from palletrack.sweep.cli import add_sweep_parsers
+
+    parser = argparse.ArgumentParser(prog="palletrack")
+    add_sweep_parsers(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def test_cli_parses_sweep_and_report():
+    a = _parser().parse_args(["sweep", "my.yaml", "--n", "12", "--workers", "3", "--backend", "ray",
+                              "--address", "auto", "--out", "o", "--resume", "--seed", "5"])
+    assert (str(a.spec), a.n, a.workers, a.backend, a.address, str(a.out), a.resume, a.seed) == (
+        "my.yaml", 12, 3, "ray", "auto", "o", True, 5)
+    a = _parser().parse_args(["sweep"])
+    assert a.spec is None and a.backend == "local" and not a.resume
+    a = _parser().parse_args(["sweep-report", "o"])
+    assert str(a.dir) == "o" and a.func.__name__ == "cmd_sweep_report"
+
+
+def test_cli_reports_a_bad_spec_and_a_missing_sweep_on_one_line(tmp_path):
+    from palletrack.cli import CommandError
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(MINI.replace("sim.floor.angle_deg", "sim.floor.slope_deg"))
+    a = _parser().parse_args(["sweep", str(bad), "--out", str(tmp_path / "o"), "--no-progress"])
+    with pytest.raises(CommandError, match="parameters.sim.floor.slope_deg: not a config key"):
+        a.func(a)
+    a = _parser().parse_args(["sweep-report", str(tmp_path / "nothing")])
+    with pytest.raises(CommandError, match="no sweep here"):
+        a.func(a)
+
+
+def test_report_counts_targets_and_rerun_commands(tmp_path, capsys):
+    run_sweep(mini(), out=tmp_path, workers=2, run_fn=raising_run)
+    a = _parser().parse_args(["sweep-report", str(tmp_path), "--no-plots"])
+    assert a.func(a) == 0
+    text = (tmp_path / "report.md").read_text()
+    rows = {r["index"]: r for r in read_rows(tmp_path)[0]}
+    n_prop = sum(r["controller"] == "proposed" for r in rows.values())
+    assert f"| all | 6 | 2 | 1 | 2 | 1 | 33.3 % |" in text  # completed, halted, dragged, error
+    assert f"{n_prop} runs of the proposed controller" in text
+    for r in rows.values():
+        if r["outcome"] in ("dragged", "error"):
+            assert f"`{r['command']}`" in text
+    assert "RuntimeError: tracker exploded in run 1" in text
+    assert "### By surface slope" in text and "### By fault" in text and "### By camera rate" in text
+    assert "wrote" in capsys.readouterr().out
