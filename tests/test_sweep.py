@@ -188,7 +188,10 @@ def test_rerun_command_is_what_simulate_parses(cfg):
 
     d = draw_run(load_spec(), cfg, 11)
     t = d.task
-    args = build_parser().parse_args(shlex.split(rerun_command(t.scenario, t.controller, t.seed, t.overrides))[1:])
+    words = shlex.split(d.command)
+    assert words[:2] == ["MUJOCO_GL=egl", "palletrack"]  # the pinned renderer needs EGL headless
+    assert d.command == rerun_command(t.scenario, t.controller, t.seed, t.overrides, {"MUJOCO_GL": "egl"})
+    args = build_parser().parse_args(words[2:])
     assert (args.command, args.scenario, args.controller, args.seed) == ("simulate", t.scenario, t.controller, t.seed)
     assert tuple(args.overrides) == t.overrides
     assert all(f"{k}={v}" in t.overrides for k, v in WORKER_OVERRIDES.items())
@@ -297,7 +300,7 @@ def test_a_failing_run_is_an_error_row_and_the_sweep_goes_on(tmp_path, run_fn, l
     rows = {r["index"]: r for r in read_rows(tmp_path)[0]}
     assert sorted(rows) == [0, 1, 2, 3] and s.counts["error"] == 1
     assert rows[1]["outcome"] == "error" and rows[1]["error"] == error and rows[1]["record"] is None
-    assert rows[1]["command"].startswith("palletrack simulate flat-carton --controller ")
+    assert rows[1]["command"].startswith("MUJOCO_GL=egl palletrack simulate flat-carton --controller ")
     assert [rows[i]["outcome"] for i in (0, 2, 3)] == ["completed", "dragged", "completed"]
     if run_fn is raising_run:
         assert "Traceback" in rows[1]["traceback"] and "raising_run" in rows[1]["traceback"]

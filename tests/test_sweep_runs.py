@@ -8,6 +8,8 @@ Short runs: a 320x288 camera, a pallet 2-4 cm above a floor of 0-3 deg, withdraw
 import json
 import os
 import shlex
+import subprocess
+import sys
 import tempfile
 
 import pytest
@@ -66,13 +68,17 @@ def test_local_smoke_sweep_stores_every_run_with_its_physics_outcome(local_sweep
     assert {r["controller"] for r in rows} == {"proposed", "none"}
 
 
-def test_a_stored_run_re_runs_alone_with_its_command(local_sweep, tmp_path, capsys):
-    from palletrack.cli import main
-
+def test_a_stored_run_re_runs_alone_with_its_command(local_sweep, tmp_path):
     row = local_sweep[2][0]
-    argv = shlex.split(row["command"])[1:] + ["--out", str(tmp_path), "--no-progress"]
-    assert main(argv) == 0
-    capsys.readouterr()
+    words = shlex.split(row["command"])
+    env = dict(os.environ)
+    while "=" in words[0]:  # VAR=value in front, as a shell would take it
+        k, v = words.pop(0).split("=", 1)
+        env[k] = v
+    assert words[0] == "palletrack"
+    argv = [sys.executable, "-m", "palletrack.cli", *words[1:], "--out", str(tmp_path), "--no-progress"]
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
     alone = json.loads((tmp_path / "results.json").read_text())[0]
     drop = ("wall_time_s", "tracker_latency_median_ms")
     assert {k: v for k, v in alone.items() if k not in drop} == {k: v for k, v in row["record"].items() if k not in drop}

@@ -16,13 +16,14 @@ import time
 import traceback
 from typing import Any, Callable
 
-from .sampling import RunTask
+from .sampling import RENDER_ENV, RunTask
 
 __all__ = ["RunFn", "simulate", "execute", "failure", "WORKER_ENV"]
 
 #: Environment of every worker: OpenMP threads that spin while waiting steal the core the
-#: simulator and the other workers need (README, "Tracker"); one thread per tracker.
-WORKER_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1"}
+#: simulator and the other workers need (README, "Tracker"); one thread per tracker; the
+#: headless EGL context for the depth renderer (read by mujoco when it is first imported).
+WORKER_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1", **RENDER_ENV}
 
 RunFn = Callable[[RunTask], dict]
 
@@ -63,6 +64,7 @@ def failure(task: RunTask, message: str, wall_time_s: float, tb: str | None = No
         "traceback": tb,
         "record": None,
         "wall_time_s": round(wall_time_s, 3),
+        "cpu_time_s": None,
         "worker": None,
     }
 
@@ -71,21 +73,24 @@ def execute(run_fn: RunFn, task: RunTask) -> dict[str, Any]:
     """Run one task; never raises for a failure of the run itself."""
     for k, v in WORKER_ENV.items():
         os.environ.setdefault(k, v)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         record = run_fn(task)
     except Exception as exc:  # noqa: BLE001 - any failure of one run becomes that run's "error" row
         tb = "".join(traceback.format_exception(exc))
         last = traceback.format_exception_only(exc)[-1].strip()
         out = failure(task, last, time.perf_counter() - t0, tb[-4000:])
-        out["worker"] = _worker_id()
-        return out
-    return {
-        "index": task.index,
-        "outcome": record["outcome"],
-        "error": None,
-        "traceback": None,
-        "record": record,
-        "wall_time_s": round(time.perf_counter() - t0, 3),
-        "worker": _worker_id(),
-    }
+    else:
+        out = {
+            "index": task.index,
+            "outcome": record["outcome"],
+            "error": None,
+            "traceback": None,
+            "record": record,
+            "wall_time_s": round(time.perf_counter() - t0, 3),
+        }
+    # CPU seconds of the worker process (all its threads): on a shared machine a better
+    # measure of what a run costs than its wall time
+    out["cpu_time_s"] = round(time.process_time() - c0, 3)
+    out["worker"] = _worker_id()
+    return out

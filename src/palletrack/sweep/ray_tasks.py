@@ -38,12 +38,13 @@ def run_ray(
     ray = import_ray()
     started_here = False
     if not ray.is_initialized():
-        kwargs = dict(include_dashboard=False, runtime_env={"env_vars": dict(WORKER_ENV)}, log_to_driver=False)
+        kwargs = dict(include_dashboard=False, log_to_driver=False)
         if address is None:
             kwargs["num_cpus"] = workers
         ray.init(address=address, **kwargs)
         started_here = True
-    remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+    # the environment per task, so that it holds on a Ray someone else initialized too
+    remote = ray.remote(num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(WORKER_ENV)})(execute)
     slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     pending = list(tasks)[::-1]
     inflight: dict = {}  # ObjectRef -> (task, start time)

@@ -132,10 +132,13 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
         f"**{len(rows)} of {meta['runs']} runs** stored, backends {', '.join(sorted({r['backend'] for r in rows})) or '—'}, "
         f"first finished {min((r['finished'] for r in rows), default='—')}, last {max((r['finished'] for r in rows), default='—')}."
     )
+    cpus = [r["cpu_time_s"] for r in rows if r.get("cpu_time_s") is not None]
     if walls:
         out.append(
             f"Wall time per run: median {statistics.median(walls):.1f} s, max {max(walls):.1f} s, "
-            f"sum {sum(walls) / 3600:.2f} h (simulated: median {statistics.median(sims) if sims else 0:.1f} s)."
+            f"sum {sum(walls) / 3600:.2f} h; CPU time per run: median "
+            f"{statistics.median(cpus) if cpus else float('nan'):.1f} s; simulated time per run: median "
+            f"{statistics.median(sims) if sims else float('nan'):.1f} s."
         )
     out.append("Re-run any run alone with the command listed for it (built-in defaults + the run's overrides).\n")
 

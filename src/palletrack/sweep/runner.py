@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 import math
 import time
 from collections import Counter
@@ -13,7 +13,7 @@ from typing import Any, Mapping, Protocol
 
 from .errors import SweepError
 from .execute import RunFn, simulate
-from .sampling import DrawnRun, draw_runs, rerun_command
+from .sampling import DrawnRun, draw_runs
 from .spec import SweepSpec, load_spec
 from .store import ResultsStore
 
@@ -23,7 +23,7 @@ BACKENDS = ("local", "ray")
 
 #: What differs between two runs of the same draw: where, when and how fast it ran (the
 #: tracker's measured compute time included). Everything else must be equal on any backend.
-MEASURED_FIELDS = ("wall_time_s", "worker", "backend", "finished")
+MEASURED_FIELDS = ("wall_time_s", "cpu_time_s", "worker", "backend", "finished")
 MEASURED_RECORD_FIELDS = ("wall_time_s", "tracker_latency_median_ms")
 
 
@@ -81,7 +81,7 @@ def make_row(draw: DrawnRun, result: Mapping[str, Any], spec: SweepSpec, backend
         "controller": t.controller,
         "seed": t.seed,
         "overrides": list(t.overrides),
-        "command": rerun_command(t.scenario, t.controller, t.seed, t.overrides),
+        "command": draw.command,
         "values": draw.values,
         "fault": draw.fault,
         "attempts": draw.attempts,
@@ -95,6 +95,7 @@ def make_row(draw: DrawnRun, result: Mapping[str, Any], spec: SweepSpec, backend
         "traceback": result.get("traceback"),
         "record": result.get("record"),
         "wall_time_s": result.get("wall_time_s"),
+        "cpu_time_s": result.get("cpu_time_s"),
         "worker": result.get("worker"),
         "backend": backend,
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -110,13 +111,10 @@ def comparable_row(row: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _require_simulator() -> None:
-    for module, extra in (("mujoco", "sim"),):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise
-            raise SweepError(f"a sweep needs {module}, not installed: pip install 'palletrack[{extra}]'") from None
+    # find_spec, not import: mujoco picks its GL backend from MUJOCO_GL when first imported,
+    # and palletrack.sim sets that before it imports mujoco
+    if importlib.util.find_spec("mujoco") is None:
+        raise SweepError("a sweep needs mujoco, not installed: pip install 'palletrack[sim]'")
 
 
 def run_sweep(

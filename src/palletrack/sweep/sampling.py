@@ -30,6 +30,7 @@ from .spec import Parameter, SweepSpec, freeze
 __all__ = [
     "MAX_ATTEMPTS",
     "WORKER_OVERRIDES",
+    "RENDER_ENV",
     "RunTask",
     "DrawnRun",
     "draw_run",
@@ -44,15 +45,19 @@ MAX_ATTEMPTS = 20
 #: Appended to every run unless the spec sets the key itself, and part of the run's
 #: overrides, so the re-run command reproduces the run exactly:
 #: - one tracker thread and one ray-casting thread per worker (the workers fill the cores);
-#: - the ray-casting camera: ``auto`` renders with OpenGL where a context can be made and
-#:   falls back to ray casting where not (a cluster node without EGL, a process that
-#:   imported mujoco before ``MUJOCO_GL=egl`` was set, as ``palletrack simulate`` does), and
-#:   the two depth images differ slightly, enough to change the last digits of an estimate.
+#: - the OpenGL depth renderer, pinned: with ``auto`` the camera falls back to ray casting
+#:   where no GL context can be made (a cluster node without EGL, a process that imported
+#:   mujoco before ``MUJOCO_GL=egl`` was set), and the two images differ enough to change an
+#:   estimate's last digits; ray casting also costs about 7x the CPU time (the camera is
+#:   most of a run's cost). Pinned, a node without GL fails loudly (error rows); a spec for
+#:   such nodes sets ``sim.camera.backend: {fixed: raycast}``.
 WORKER_OVERRIDES: Mapping[str, Any] = {
     "tracker.num_threads": 1,
     "sim.camera.raycast_threads": 1,
-    "sim.camera.backend": "raycast",
+    "sim.camera.backend": "renderer",
 }
+#: The environment the renderer needs (set by the backends, and in front of the re-run command).
+RENDER_ENV: Mapping[str, str] = {"MUJOCO_GL": "egl"}
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,7 @@ class DrawnRun:
     attempts: int
     factors: dict[str, Any]  # what the report groups by, read from the run's effective config
     feasibility: Feasibility
+    command: str  # the shell command that re-runs it alone
 
 
 _ABSENT = object()
@@ -141,9 +147,13 @@ def _yaml_reads(text: str) -> Any:
         return _ABSENT
 
 
-def rerun_command(scenario: str, controller: str, seed: int, overrides: Iterable[str]) -> str:
-    """The ``palletrack simulate`` command that runs this one run alone."""
-    parts = ["palletrack", "simulate", scenario, "--controller", controller, "--seed", str(seed)]
+def rerun_command(
+    scenario: str, controller: str, seed: int, overrides: Iterable[str], env: Mapping[str, str] | None = None
+) -> str:
+    """The ``palletrack simulate`` command that runs this one run alone (``env``: variables
+    set in front of it, ``MUJOCO_GL=egl`` for the renderer)."""
+    parts = [f"{k}={v}" for k, v in (env or {}).items()]
+    parts += ["palletrack", "simulate", scenario, "--controller", controller, "--seed", str(seed)]
     for o in overrides:
         parts += ["--set", o]
     return " ".join(shlex.quote(p) for p in parts)
@@ -222,7 +232,9 @@ def draw_run(spec: SweepSpec, base_cfg, index: int) -> DrawnRun:
             last_problems = exc.problems
             continue
         task = RunTask(index, scenario, controller, seed, overrides)
-        return DrawnRun(task, values, fault, attempt + 1, run_factors(cfg, controller, fault), feasibility(cfg))
+        env = RENDER_ENV if cfg.sim.camera.backend != "raycast" else None
+        command = rerun_command(scenario, controller, seed, overrides, env)
+        return DrawnRun(task, values, fault, attempt + 1, run_factors(cfg, controller, fault), feasibility(cfg), command)
     raise SpecError(
         [f"run {index}: no draw the config accepts in {MAX_ATTEMPTS} attempts; last: {'; '.join(last_problems)}"]
     )
