@@ -35,6 +35,10 @@ faults:
 """
 
 
+if os.environ.get("SWEEP_TEST_BREAK_WORKER_IMPORT"):  # see the last test
+    raise ImportError("this worker cannot import the test module")
+
+
 def mini(**changes):
     return replace(parse_spec(MINI), **changes)
 
@@ -377,3 +381,11 @@ def test_report_counts_targets_and_rerun_commands(tmp_path, capsys):
     assert "RuntimeError: tracker exploded in run 1" in text
     assert "### By surface slope" in text and "### By fault" in text and "### By camera rate" in text
     assert "wrote" in capsys.readouterr().out
+
+
+def test_a_worker_that_cannot_start_stops_the_sweep_without_error_rows(tmp_path, monkeypatch):
+    # the spawned worker imports this module to unpickle the run function: make that fail there
+    monkeypatch.setenv("SWEEP_TEST_BREAK_WORKER_IMPORT", "1")
+    with pytest.raises(SweepError, match=r"a worker process could not start a run: worker process died \(exit code 1\)"):
+        run_sweep(mini(), out=tmp_path, n=4, workers=2, run_fn=fake_run)
+    assert read_rows(tmp_path)[0] == []

@@ -3,8 +3,10 @@
 ``concurrent.futures`` cannot stop a worker that hangs, so the pool is a small one of its
 own: each worker is a spawned process with a pipe; the parent hands out one task at a time,
 waits on the pipes and the processes' sentinels, kills a worker whose run exceeds the time
-limit and replaces a worker that died (a segfault in native code). Both become ``error``
-results; the other workers go on.
+limit (counted from when the worker says it started the run, so a fresh worker's imports do
+not count) and replaces a worker that died (a segfault in native code). Both become
+``error`` results; the other workers go on. A worker that cannot even start a run stops the
+sweep (:class:`~palletrack.sweep.errors.SweepError`): every run would fail the same way.
 """
 
 from __future__ import annotations
@@ -17,10 +19,14 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Iterable, Iterator
 
+from .errors import SweepError
 from .execute import WORKER_ENV, RunFn, execute, failure
 from .sampling import RunTask
 
-__all__ = ["default_workers", "run_local"]
+__all__ = ["default_workers", "run_local", "START_TIMEOUT_S"]
+
+#: A worker that has not begun its run this long after it was handed over is broken.
+START_TIMEOUT_S = 300.0
 
 
 def default_workers() -> int:
@@ -40,7 +46,8 @@ def _worker_main(conn: Connection, run_fn: RunFn, env: dict[str, str]) -> None:
             return
         if task is None:
             return
-        conn.send(execute(run_fn, task))
+        conn.send(("started", task.index))
+        conn.send(("result", execute(run_fn, task)))
 
 
 @dataclass
@@ -48,7 +55,8 @@ class _Worker:
     process: mp.Process
     conn: Connection
     task: RunTask | None = None
-    started: float = 0.0
+    submitted: float = 0.0
+    started: float | None = None  # when the worker said it began the run (its clock starts there)
 
 
 class _Pool:
@@ -78,10 +86,21 @@ class _Pool:
         return _Worker(p, parent)
 
     def submit(self, task: RunTask) -> None:
-        w = self.idle.pop() if self.idle else self._spawn()
-        w.task, w.started = task, time.monotonic()
-        w.conn.send(task)
+        w = self._idle_worker() or self._spawn()
+        w.task, w.submitted, w.started = task, time.monotonic(), None
         self.busy.append(w)
+        try:
+            w.conn.send(task)
+        except OSError:  # it died since its last run: collect() reports it
+            w.conn.close()
+
+    def _idle_worker(self) -> _Worker | None:
+        while self.idle:
+            w = self.idle.pop()
+            if w.process.is_alive():
+                return w
+            w.conn.close()
+        return None
 
     def _retire(self, w: _Worker, kill: bool) -> None:
         self.busy.remove(w)
@@ -90,31 +109,55 @@ class _Pool:
         w.process.join(timeout=10.0)
         w.conn.close()
 
+    def _deadline(self, w: _Worker, time_limit_s: float) -> float:
+        return w.submitted + START_TIMEOUT_S if w.started is None else w.started + time_limit_s
+
     def collect(self, time_limit_s: float) -> list[dict]:
-        """Wait for at least one result (or a timeout), return what finished."""
+        """Wait for at least one result (or a deadline), return what finished.
+
+        A worker that dies or hangs before it starts its run (it could not import the run
+        function, a broken environment) would fail every run the same way: that stops the
+        sweep with :class:`SweepError` instead of filling it with error rows.
+        """
         now = time.monotonic()
-        next_deadline = min(w.started + time_limit_s for w in self.busy)
-        timeout = max(0.0, min(next_deadline - now, 5.0))
-        wait([w.conn for w in self.busy] + [w.process.sentinel for w in self.busy], timeout=timeout)
+        next_deadline = min(self._deadline(w, time_limit_s) for w in self.busy)
+        wait([w.conn for w in self.busy] + [w.process.sentinel for w in self.busy],
+             timeout=max(0.0, min(next_deadline - now, 5.0)))
         out = []
         for w in list(self.busy):
-            wall = time.monotonic() - w.started
-            if w.conn.poll():
-                try:
-                    out.append(w.conn.recv())
-                except (EOFError, OSError):  # died while sending
-                    out.append(failure(w.task, self._died(w), wall))
-                    self._retire(w, kill=True)
-                    continue
+            result = self._read(w)
+            now = time.monotonic()
+            if result is not None:
+                out.append(result)
                 self.busy.remove(w)
                 self.idle.append(w)
-            elif not w.process.is_alive():
-                out.append(failure(w.task, self._died(w), wall))
-                self._retire(w, kill=False)
-            elif wall > time_limit_s:
+            elif not w.process.is_alive() or w.conn.closed:
+                message = self._died(w)
                 self._retire(w, kill=True)
-                out.append(failure(w.task, f"exceeded the per-run time limit of {time_limit_s:g} s (killed)", wall))
+                if w.started is None:
+                    raise SweepError(f"a worker process could not start a run: {message}")
+                out.append(failure(w.task, message, now - w.started))
+            elif now > self._deadline(w, time_limit_s):
+                self._retire(w, kill=True)
+                if w.started is None:
+                    raise SweepError(f"a worker process did not start its run within {START_TIMEOUT_S:g} s")
+                out.append(failure(w.task, f"exceeded the per-run time limit of {time_limit_s:g} s (killed)",
+                                   now - w.started))
         return out
+
+    @staticmethod
+    def _read(w: _Worker) -> dict | None:
+        """Take the worker's messages; its result if it has sent it."""
+        try:
+            while w.conn.poll():
+                kind, payload = w.conn.recv()
+                if kind == "started":
+                    w.started = time.monotonic()
+                else:
+                    return payload
+        except (EOFError, OSError):  # died (while sending)
+            w.conn.close()
+        return None
 
     @staticmethod
     def _died(w: _Worker) -> str:

@@ -7,7 +7,8 @@ limit is cancelled with ``force=True`` (its worker process is killed). If Ray is
 initialized (a test, a notebook) that instance is used and left running; otherwise one is
 started (``address`` None: a local instance of ``workers`` CPUs; else that cluster's
 address, e.g. ``auto`` or ``ray://host:10001``) and shut down at the end. On a cluster every
-node needs palletrack installed with the ``sim`` extra.
+node needs palletrack installed with the ``sim`` extra: a first tiny task checks that the
+workers can import the simulator, so a broken cluster stops the sweep at once.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from .errors import SweepError
 from .execute import WORKER_ENV, RunFn, execute, failure
 from .sampling import RunTask
 
-__all__ = ["import_ray", "run_ray"]
+__all__ = ["import_ray", "run_ray", "PROBE_TIMEOUT_S"]
+
+PROBE_TIMEOUT_S = 300.0
 
 
 def import_ray():
@@ -30,6 +33,28 @@ def import_ray():
             raise
         raise SweepError("the ray backend needs ray, not installed: pip install 'palletrack[ray]'") from None
     return ray
+
+
+def _worker_check() -> str:
+    """Runs in a Ray worker: can it import the simulator? (Its GL backend is chosen here too.)"""
+    import palletrack.sim  # noqa: F401
+
+    return palletrack.sim.__file__
+
+
+def _probe(ray, runtime_env: dict) -> None:
+    """One tiny task before the runs: a cluster whose workers cannot import palletrack (not
+    installed on a node, a broken runtime env) stops here, not with 500 error rows."""
+    ref = ray.remote(num_cpus=1, max_retries=0, runtime_env=runtime_env)(_worker_check).remote()
+    done, _ = ray.wait([ref], timeout=PROBE_TIMEOUT_S)
+    if not done:
+        ray.cancel(ref, force=True)
+        raise SweepError(f"no Ray worker ran a first task within {PROBE_TIMEOUT_S:g} s (no free CPU?)")
+    try:
+        ray.get(ref)
+    except ray.exceptions.RayError as exc:
+        lines = str(exc).strip().splitlines() or [type(exc).__name__]
+        raise SweepError(f"Ray workers cannot run palletrack's simulator: {lines[-1]}") from None
 
 
 def run_ray(
@@ -44,11 +69,13 @@ def run_ray(
         ray.init(address=address, **kwargs)
         started_here = True
     # the environment per task, so that it holds on a Ray someone else initialized too
-    remote = ray.remote(num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(WORKER_ENV)})(execute)
-    slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    remote_env = {"env_vars": dict(WORKER_ENV)}
     pending = list(tasks)[::-1]
     inflight: dict = {}  # ObjectRef -> (task, start time)
     try:
+        _probe(ray, remote_env)
+        remote = ray.remote(num_cpus=1, max_retries=0, runtime_env=remote_env)(execute)
+        slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         while pending or inflight:
             while pending and len(inflight) < slots:
                 task = pending.pop()

@@ -140,9 +140,12 @@ def format_value(v: Any) -> str:
     return text
 
 
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml: the same resolver, 10x faster
+
+
 def _yaml_reads(text: str) -> Any:
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_LOADER)
     except yaml.YAMLError:
         return _ABSENT
 
