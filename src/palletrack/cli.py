@@ -211,6 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the registered scenarios")
     _add_config_args(p)
     p.set_defaults(func=cmd_scenarios)
+
+    from .sweep.cli import add_sweep_parsers  # argparse only: --help stays instant
+
+    add_sweep_parsers(sub)
     return parser
 
 
