@@ -74,6 +74,8 @@ def assert_accurate(est: TrackingEstimate, truth, sigma):
     assert abs(math.degrees(est.relative_roll - truth.relative_roll)) <= tol_deg
     assert abs(math.degrees(est.pallet_tilt_change - truth.pallet_tilt_change)) <= tol_deg
     assert est.converged and est.fitness > 0.9
+    # valid means the integrity checks ran and passed (no false alarm on the accuracy suite)
+    assert [c.name for c in est.integrity.checks] == ["residuals", "parts"] and est.integrity.score <= 1.0
 
 
 # ----------------------------------------------------------------------------- accuracy
