@@ -9,6 +9,11 @@ and ends with one JSON line: ``median_speedup`` (paper time / fast time at 30 Hz
 ``min_speedup``, ``drags_fast``, ``drags_paper``, ``unsafe_fast``, the speedup per rate.
 
     .venv/bin/python bench/unload.py [--scenarios ...] [--seeds 0 1] [--rates 30 15 10] [--workers 2]
+                                     [--rows out/unload.jsonl] [--plot docs/unload_vs_rate.png]
+
+``--rows`` keeps every run as a JSON line; ``--plot`` draws the unload time per scenario
+against the tracking rate (paper mode at 5 Hz for reference), from the runs or, with
+``--from-rows``, from a kept file.
 """
 
 from __future__ import annotations
@@ -46,14 +51,58 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="*", type=int, default=[0])
     ap.add_argument("--rates", nargs="*", type=float, default=[30.0, 15.0, 10.0])
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rows", default=None, help="write every run as JSON Lines here")
+    ap.add_argument("--plot", default=None, help="PNG of unload time vs tracking rate")
+    ap.add_argument("--from-rows", default=None, help="re-use the runs kept in this JSON Lines file")
     a = ap.parse_args(argv)
+    if a.from_rows:
+        with open(a.from_rows) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+        return report(rows, a)
     jobs = []
     for name in a.scenarios:
         for seed in a.seeds:
             jobs.append((name, seed, "paper", 5.0))
             jobs += [(name, seed, "fast", r) for r in a.rates]
     with ProcessPoolExecutor(a.workers) as ex:
-        rows = list(ex.map(one, jobs))
+        rows = []
+        for i, r in enumerate(ex.map(one, jobs), 1):
+            rows.append(r)
+            print(f"[{i}/{len(jobs)}] {r['scenario']} {r['mode']} {r['rate_hz']:g} Hz: {r['outcome']} "
+                  f"{r['unload_s']} s", flush=True)
+    if a.rows:
+        with open(a.rows, "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+    return report(rows, a)
+
+
+def plot(rows, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for name in sorted({r["scenario"] for r in rows}):
+        fast = sorted((r["rate_hz"], r["unload_s"]) for r in rows
+                      if r["scenario"] == name and r["mode"] == "fast" and r["unload_s"] and r["controller"] == "proposed")
+        paper = [r["unload_s"] for r in rows if r["scenario"] == name and r["mode"] == "paper" and r["unload_s"]
+                 and r["controller"] == "proposed"]
+        if not fast:
+            continue
+        line, = ax.plot([f[0] for f in fast], [f[1] for f in fast], "o-", label=name)
+        if paper:
+            ax.plot([5.0], [statistics.median(paper)], "s", color=line.get_color(), mfc="none")
+    ax.set_xlabel("tracking (camera) rate, Hz  (squares: paper mode at 5 Hz)")
+    ax.set_ylabel("unload time, s")
+    ax.set_title("Fast mode: unload time vs tracking rate (bench/unload.py)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def report(rows, a) -> int:
     key = lambda r: (r["scenario"], r["seed"])  # noqa: E731
     paper = {key(r): r for r in rows if r["mode"] == "paper"}
     print(f"{'scenario':<15} {'seed':>4} {'mode':<5} {'Hz':>4} {'outcome':<10} {'unload s':>8} {'lower':>6} "
@@ -88,6 +137,8 @@ def main(argv=None) -> int:
         "runs": len(rows),
         "fast_rate_hz": top,
     }
+    if a.plot:
+        plot(rows, a.plot)
     print(json.dumps(summary))
     return 0
 
