@@ -327,7 +327,7 @@ def test_aligned_frames_must_come_with_the_fork_standing_still():
     ctl, tracker = make(FakeWorld(0.0), release_extra_descent=0.0, aligned_frames=2, stall_min_motion=0.003)
     ctl.step(0.0, state(h=1.0), CAM(0.0))
     ctl.step(0.02, state(h=0.99, switch=False), None)
-    tracker.override = [est(0.1), est(0.1), est(0.1)]
+    tracker.override = [est(0.1, height=0.01), est(0.1, height=0.01), est(0.1, height=0.01)]
     assert ctl.step(0.04, state(h=0.985, switch=False), CAM(0.04)).phase is Phase.ALIGNING
     # still sinking 5 mm between frames: not settled, count restarts
     assert ctl.step(0.24, state(h=0.980, switch=False), CAM(0.24)).phase is Phase.ALIGNING
@@ -391,3 +391,18 @@ def test_every_controller_key_reaches_the_params():
                                  "controller.limit_switch_debounce_s=0.07", "controller.withdraw_drag_halt_m=0.002"])
     p = ControllerParams.from_config(cfg.controller)
     assert (p.max_frame_age, p.align_timeout, p.switch_debounce, p.withdraw_drag_halt) == (0.31, 7.5, 0.07, 0.002)
+
+
+def test_no_withdrawal_while_the_tracker_says_the_pallet_is_still_carried():
+    # a limit switch stuck "off": aligned, fork still, but the height offset says carried
+    ctl, tracker = make(FakeWorld(0.0), release_extra_descent=0.0, witness_release=0.003, witness_timeout=1.0)
+    ctl.step(0.0, state(h=1.0), CAM(0.0))
+    phases = []
+    for k in range(1, 100):
+        tracker.override = [est(0.1, height=0.0005)]
+        cmd = ctl.step(0.02 * k, state(h=0.999, switch=False), CAM(0.02 * k) if k % 10 == 0 else None)
+        phases.append(cmd.phase)
+        if cmd.phase is Phase.HALTED:
+            break
+    assert Phase.WITHDRAWING not in phases
+    assert cmd.phase is Phase.HALTED and "says released" in ctl.halt_reason

@@ -511,6 +511,10 @@ class UnloadController:
             aligned = len(m.aligned) >= p.aligned_frames and est is not None
             if not aligned or abs(m.tilt_reference - s.tilt) > p.tilt_settle:
                 return self._command(info, 0.0, 0.0)
+        if self.needs_tracking and (est is None or est.height_offset < p.witness_release):
+            # the switch says released; the tracker must agree that the pallet rests before
+            # the fork backs out (else the witness above halts after witness_timeout_s)
+            return self._command(info, 0.0, 0.0)
         self._start_withdrawal(info, now, s)
         return self._withdrawing(info, now, s)
 

@@ -17,6 +17,7 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
 from .crop import CropSettings, LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
+from .tines import off_tines
 from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
@@ -173,6 +174,7 @@ class PalletTracker:
             top = extent.top + c.load_margin
             box_C = kin.pallet_box_fork(top, c.below_top, c.margin).expressed_in(T_C0_fork, "C")
         points_C0, _ = sample_crop_with_share(points_C, box_C, self.camera, self.num_points, self._rng, c.denoise, 4.0)
+        points_C0 = self._off_tines(points_C0, T_C0_fork)
         if points_C0.shape[0] < self.gates.min_points:
             raise TooFewPoints(points_C0.shape[0], self.gates.min_points)
         ref = build_reference(points_C0, T_C0_P, T_C0_fork, self.registration)
@@ -183,6 +185,7 @@ class PalletTracker:
             second, _ = sample_crop_with_share(
                 points_C, self.track_box_C(T_C0_P), self.camera, self.num_measured_points, np.random.default_rng(self.seed + 1), c.denoise, 4.0
             )
+            second = self._off_tines(second, T_C0_fork)
             self._baseline = baseline_fit(ref, second, self.registration.fine_max_correspondence, self.registration.num_threads)
         self._state0 = state
         self._pallet_pitch0 = se3.pitch(kin.T_o_pallet(state))
@@ -238,7 +241,11 @@ class PalletTracker:
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ internals
-    def _measure(self, points_C: np.ndarray, T_C_P_guess: np.ndarray) -> np.ndarray:
+    def _off_tines(self, points_C: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
+        g = self.kinematics.geometry
+        return points_C[off_tines(points_C, T_C_fork, g.tine_length, g.tine_width, g.tine_thickness, g.tine_spacing)]
+
+    def _measure(self, points_C: np.ndarray, T_C_P_guess: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
         # Draw about 1.3x as many pixels as the last frame's share of in-box pixels needs.
         oversample = float(np.clip(1.3 / max(self._inside_fraction, 1e-3), 1.5, 50.0))
         points, fraction = sample_crop_with_share(
@@ -255,12 +262,12 @@ class PalletTracker:
         if self.camera is not None:  # only material the start frame could have seen
             T_C0_C = self.reference.T_C0_P @ se3.invert(T_C_P_guess)
             points = points[seen_at_start(points, T_C0_C, self.camera.min_depth + self.crop_settings.range_margin)]
-        return points
+        return self._off_tines(points, T_C_fork)
 
     def _attempt(self, points_C, state, T_C_fork, T_C_P_pred, T_C_P_guess) -> TrackingEstimate:
         ref = self.reference
         gates = self.gates
-        measured = self._measure(points_C, T_C_P_guess)
+        measured = self._measure(points_C, T_C_P_guess, T_C_fork)
         n = measured.shape[0]
         if n < gates.min_points:
             what = "no valid points" if n == 0 else f"only {n} valid points"
@@ -274,7 +281,7 @@ class PalletTracker:
         # The crop was placed at the guess; if the pallet turned out far from it, crop again
         # around the estimate so that the whole reference region takes part.
         if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > 0.5 * self.crop_settings.track_margin:
-            measured2 = self._measure(points_C, reg.T_C_P)
+            measured2 = self._measure(points_C, reg.T_C_P, T_C_fork)
             if measured2.shape[0] >= gates.min_points:
                 measured = measured2
                 reg2 = register(ref, measured, reg.T_C_P, self.registration, T_C_P_pred)
