@@ -24,7 +24,7 @@ from .plots import plot_run, plot_summary
 from .records import RunRecord, classify, phase_times
 
 if TYPE_CHECKING:
-    from ..sim import EpisodeLog
+    from ..sim import EpisodeLog, Recorder
 
 __all__ = ["RunResult", "run_scenario", "summarize", "reproduce", "PAPER_SCENARIOS", "write_results"]
 
@@ -50,6 +50,7 @@ def run_scenario(
     extra_overrides: Sequence[str] = (),
     settle_s: float = 1.0,
     on_progress: Callable[[float, float], None] | None = None,
+    extra_recorder: Callable[[object], Recorder] | None = None,
 ) -> RunResult:
     """Run one scenario to the controller's end (DONE/HALTED, then ``settle_s`` holding still
     so that what the pallet does after the tines are out is measured) or the scenario's
@@ -57,7 +58,8 @@ def run_scenario(
 
     ``controller``: ``"proposed"``, ``"none"`` or ``None`` for the scenario's own choice;
     ``extra_overrides`` go on top of the scenario's own. ``on_progress(t, t_max)`` is called
-    now and then (for a progress bar).
+    now and then (for a progress bar). ``extra_recorder(controller)`` makes one more
+    :class:`~palletrack.sim.Recorder` for the run (e.g. a bag writer).
     """
     from ..sim import UnloadEnv, get_scenario, run_episode
 
@@ -72,6 +74,8 @@ def run_scenario(
     runner = ScheduledRunner(tracker, cfg.sim.tracker_latency_s)
     ctl = make_controller(cfg, kind, tracker=tracker, kinematics=kin, runner=runner)
     recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
+    if extra_recorder is not None:
+        recorder = _Both(recorder, extra_recorder(ctl))
     wall0 = time.perf_counter()
     try:
         log = run_episode(env, ctl, scenario.max_duration_s, recorder=recorder, tail_s=settle_s)
@@ -83,6 +87,25 @@ def run_scenario(
     bound = round(wd.distance_bound, 4) if wd is not None else None
     record = summarize(log, estimates, kind, name, wall, ctl.events, bound, ctl.params.mode)
     return RunResult(record, log, estimates, cfg)
+
+
+class _Both:
+    """Two recorders, called in order."""
+
+    def __init__(self, first, second):
+        self.parts = (first, second)
+
+    def on_reset(self, env, obs) -> None:
+        for r in self.parts:
+            r.on_reset(env, obs)
+
+    def on_step(self, obs, command) -> None:
+        for r in self.parts:
+            r.on_step(obs, command)
+
+    def on_end(self, log) -> None:
+        for r in self.parts:
+            r.on_end(log)
 
 
 def summarize(
@@ -161,16 +184,19 @@ def reproduce(
     extra_overrides: Sequence[str] = (),
     on_run: Callable[[str], Callable[[float, float], None] | None] | None = None,
     seed: int | None = None,
+    extra_recorder_for: Callable[[str], Callable[[object], Recorder]] | None = None,
 ) -> list[RunResult]:
     """Run the paper's scenarios, write results.json, configs, per-run and summary plots.
 
-    ``seed`` replaces every scenario's own seed (sensor noise, cabbage layout) when given.
+    ``seed`` replaces every scenario's own seed (sensor noise, cabbage layout) when given;
+    ``extra_recorder_for(name)`` gives the ``extra_recorder`` of that scenario's run.
     """
     results = []
     for name in names:
         progress = on_run(name) if on_run is not None else None
         results.append(
-            run_scenario(base_cfg, name, seed=seed, extra_overrides=extra_overrides, on_progress=progress)
+            run_scenario(base_cfg, name, seed=seed, extra_overrides=extra_overrides, on_progress=progress,
+                         extra_recorder=extra_recorder_for(name) if extra_recorder_for is not None else None)
         )
     write_results(results, out)
     sims = [(r.log, r.estimates, r.record) for r in results if r.record.scenario.startswith("paper-sim")]
