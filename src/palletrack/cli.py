@@ -132,6 +132,43 @@ def _diverged(exc) -> CommandError:
     return CommandError(f"simulation diverged: {exc}", exit_code=1)
 
 
+# --- record / replay (issue 10) -------------------------------------------------------
+def _bag_recorders(args, single: bool = False):
+    """``--record PATH``: the bag writers of a command's runs (None without the option)."""
+    if args.record is None:
+        return None
+    _require(args.command, ["rosbags"])
+    from .record.bag import BagRecorders
+
+    try:
+        return BagRecorders(args.record, single)
+    except FileExistsError as exc:
+        raise CommandError(str(exc)) from exc
+
+
+def cmd_replay(args) -> int:
+    from .record.replay import ReplayError, replay_command
+
+    try:
+        return replay_command(args)
+    except ReplayError as exc:
+        raise CommandError(str(exc)) from exc
+
+
+def _add_record_arg(p, what: str) -> None:
+    p.add_argument("--record", type=Path, default=None, metavar="PATH",
+                   help=f"write {what} as a ROS 2 bag (MCAP, zstd; see docs/record.md)")
+
+
+def _add_replay_parser(sub) -> None:
+    p = sub.add_parser("replay", help="re-run the tracker on a recorded bag or an Azure Kinect .mkv; compare")
+    _add_config_args(p)
+    p.add_argument("source", type=Path, help="a bag directory or .mcap file (from --record), or a .mkv")
+    p.add_argument("--out", type=Path, default=Path("out/replay"))
+    p.set_defaults(func=cmd_replay)
+# --- end record / replay ---------------------------------------------------------------
+
+
 def cmd_reproduce(args) -> int:
     _require("reproduce", _sim_modules(args))
     from .experiments.runner import PAPER_SCENARIOS, reproduce
@@ -142,10 +179,15 @@ def cmd_reproduce(args) -> int:
     names = args.scenarios or PAPER_SCENARIOS
     _check_scenarios(cfg, names, args.overrides)
     bars = _progress_factory(not args.no_progress)
+    bags = _bag_recorders(args)
     try:
-        results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars, seed=args.seed)
+        results = reproduce(cfg, args.out, names, extra_overrides=args.overrides, on_run=bars, seed=args.seed,
+                            extra_recorder_for=bags.for_run if bags else None)
     except SimulationDiverged as exc:
         raise _diverged(exc) from exc
+    finally:
+        if bags:
+            bags.close()
     _report(results, args.out)
     return 0
 
@@ -158,11 +200,16 @@ def cmd_simulate(args) -> int:
     cfg = _load(args, with_overrides=False)
     _check_scenarios(cfg, [args.scenario], args.overrides)
     bars = _progress_factory(not args.no_progress)
+    bags = _bag_recorders(args, single=True)
     try:
         r = run_scenario(cfg, args.scenario, controller=args.controller, seed=args.seed,
-                         extra_overrides=args.overrides, on_progress=bars(args.scenario) if bars else None)
+                         extra_overrides=args.overrides, on_progress=bars(args.scenario) if bars else None,
+                         extra_recorder=bags.for_run(args.scenario) if bags else None)
     except SimulationDiverged as exc:
         raise _diverged(exc) from exc
+    finally:
+        if bags:
+            bags.close()
     write_results([r], args.out)
     _report([r], args.out)
     return 0
@@ -197,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", nargs="*", default=None, help="subset of scenario names (default: the paper's eight)")
     p.add_argument("--seed", type=int, default=None, help="replace every scenario's seed (noise, cabbage layout)")
     p.add_argument("--no-progress", action="store_true")
+    _add_record_arg(p, "each run into PATH/<scenario>_<controller>/")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("simulate", help="run one scenario in simulation")
@@ -206,7 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("out/simulate"))
     p.add_argument("--no-progress", action="store_true")
+    _add_record_arg(p, "the run")
     p.set_defaults(func=cmd_simulate)
+
+    _add_replay_parser(sub)
 
     p = sub.add_parser("scenarios", help="list the registered scenarios")
     _add_config_args(p)

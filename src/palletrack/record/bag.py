@@ -1,0 +1,276 @@
+"""Writing a run as a ROS 2 bag (MCAP storage, zstd chunks) and the simulator's recorder.
+
+Topics (header stamps are the data's stamps, seconds on the run's clock; the bag's log time
+is the same stamp):
+
+========================================  =====================================  ============
+topic                                     type                                   when
+========================================  =====================================  ============
+``/camera/depth/image_raw``               sensor_msgs/Image 16UC1 (mm)           every frame
+``/camera/depth/image_float``             sensor_msgs/Image 32FC1 (m, NaN)       every frame
+``/camera/depth/camera_info``             sensor_msgs/CameraInfo                 every frame
+``/truck/state``                          palletrack_msgs/TruckState             every state
+``/palletrack/command``                   palletrack_msgs/ForkCommand            every step
+``/palletrack/phase``                     palletrack_msgs/Phase                  on a change
+``/palletrack/estimate``                  palletrack_msgs/TrackingEstimate       every tracker call
+``/palletrack/pallet_points``             sensor_msgs/PointCloud2                every update
+``/tf``                                   tf2_msgs/TFMessage                     every step
+``/sim/truth``                            palletrack_msgs/SimTruth               every step
+``/palletrack/config``                    std_msgs/String (effective YAML)       once
+========================================  =====================================  ============
+
+The 16UC1 image is what the Azure Kinect ROS driver publishes; the 32FC1 one holds the
+simulated depth exactly, so that a replay sees bit-identical clouds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .messages import Messages, make_typestore, stamp_ns
+
+__all__ = ["TOPICS", "BagWriter", "BagRecorder", "TrackerCallLog", "TrackerCall", "depth_mm"]
+
+TOPICS = {
+    "/camera/depth/image_raw": "sensor_msgs/msg/Image",
+    "/camera/depth/image_float": "sensor_msgs/msg/Image",
+    "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/truck/state": "palletrack_msgs/msg/TruckState",
+    "/palletrack/command": "palletrack_msgs/msg/ForkCommand",
+    "/palletrack/phase": "palletrack_msgs/msg/Phase",
+    "/palletrack/estimate": "palletrack_msgs/msg/TrackingEstimate",
+    "/palletrack/pallet_points": "sensor_msgs/msg/PointCloud2",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/sim/truth": "palletrack_msgs/msg/SimTruth",
+    "/palletrack/config": "std_msgs/msg/String",
+}
+
+
+def depth_mm(z_m: np.ndarray) -> np.ndarray:
+    """Planar depth (m, NaN invalid) to uint16 millimetres (0 invalid), as the Kinect driver."""
+    mm = np.rint(np.nan_to_num(z_m, nan=0.0) * 1000.0)
+    return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+class BagWriter:
+    """A ROS 2 bag (rosbag2 metadata version 9, MCAP storage, zstd) with palletrack's topics.
+
+    ``path`` must not exist (rosbags' rule); ``compress=False`` writes uncompressed chunks.
+    """
+
+    def __init__(self, path: Path | str, compress: bool = True):
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists: a bag is written to a new directory")
+        self.ts = make_typestore()
+        self.msgs = Messages(self.ts)
+        self._w = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._w.open()
+        self._conn = {topic: self._w.add_connection(topic, t, typestore=self.ts) for topic, t in TOPICS.items()}
+
+    def write(self, topic: str, t: float, msg) -> None:
+        self._w.write(self._conn[topic], stamp_ns(t), self.ts.serialize_cdr(msg, TOPICS[topic]))
+
+    def close(self) -> None:
+        self._w.close()
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class TrackerCall:
+    """One call of the tracker: its inputs (frame stamp, state, prior) and what it gave."""
+
+    kind: str  # "start" | "update"
+    stamp: float
+    state: object
+    prior_T_o_pallet: np.ndarray | None
+    estimate: object | None  # TrackingEstimate for an update
+    start_error: str | None
+    points_C: np.ndarray | None = None  # the frame (kept only until written)
+
+
+class TrackerCallLog:
+    """A tracker (``TrackerLike``) that passes every call on and keeps its inputs and result.
+
+    The replay needs the exact sequence of calls: the tracker has state (its RNG, the warm
+    start), so every call counts, also those whose result the controller discarded.
+    Keeping costs a list append; nothing is serialized inside the call, so the measured
+    compute time (``sim.tracker_latency_s: null``) is not inflated.
+    """
+
+    def __init__(self, tracker):
+        self.tracker = tracker
+        self.calls: list[TrackerCall] = []
+
+    def __getattr__(self, name):  # the tracker's other public API (reference, last_registration...)
+        return getattr(self.tracker, name)
+
+    @staticmethod
+    def _stamp(state) -> float:
+        # the controller hands the tracker the state at the frame's stamp, stamped so
+        return math.nan if state.stamp is None else float(state.stamp)
+
+    def start(self, points_C, state) -> None:
+        try:
+            self.tracker.start(points_C, state)
+        except ValueError as exc:
+            self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, str(exc) or type(exc).__name__))
+            raise
+        self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, None))
+
+    def update(self, points_C, state, *, prior_T_o_pallet=None):
+        est = self.tracker.update(points_C, state, prior_T_o_pallet=prior_T_o_pallet)
+        prior = None if prior_T_o_pallet is None else np.array(prior_T_o_pallet, dtype=np.float64)
+        self.calls.append(TrackerCall("update", self._stamp(state), state, prior, est, None, points_C))
+        return est
+
+
+class BagRecorder:
+    """A :class:`~palletrack.sim.Recorder` that writes the episode to a bag at ``path``.
+
+    ``controller``: the controller being run (its ``runner.tracker`` is wrapped in a
+    :class:`TrackerCallLog` at reset, its ``events`` give the phase messages);
+    ``max_points``: at most this many of the cropped points per ``/palletrack/pallet_points``.
+    """
+
+    def __init__(self, path: Path | str, controller, compress: bool = True, max_points: int = 4000):
+        self.path = Path(path)
+        self.ctl = controller
+        self.compress = compress
+        self.max_points = max_points
+        self.bag: BagWriter | None = None
+        self._calls: TrackerCallLog | None = None
+
+    # --- Recorder ---------------------------------------------------------------------
+    def on_reset(self, env, obs) -> None:
+        from ..config import config_to_yaml
+
+        self.close()
+        self.bag = BagWriter(self.path, self.compress)
+        self.m = self.bag.msgs
+        self.kin = env.kin
+        self.intr = env.intrinsics
+        self._rays32 = self.intr.pixel_rays.astype(np.float32)
+        runner = self.ctl.runner
+        if runner is not None:
+            if not isinstance(runner.tracker, TrackerCallLog):
+                runner.tracker = TrackerCallLog(runner.tracker)
+            self._calls = runner.tracker
+            self._calls.calls.clear()
+        self._phase: str | None = None
+        self._n_events = 0
+        self._state = None
+        self._est_tf = None
+        self.bag.write("/palletrack/config", obs.t, self.m.string(config_to_yaml(env.cfg)))
+
+    def on_step(self, obs, command) -> None:
+        bag, m, t = self.bag, self.m, obs.t
+        if obs.state is not None:
+            self._state = obs.state
+            bag.write("/truck/state", t, m.truck_state(obs.state))
+        if obs.frame is not None:
+            self._write_frame(t, obs.frame)
+        bag.write("/palletrack/command", t, m.command(t, command))
+        events = self.ctl.events
+        if command.phase.value != self._phase or len(events) > self._n_events:
+            text = "; ".join(e for _, e in events[self._n_events:])
+            bag.write("/palletrack/phase", t, m.phase(t, command.phase.value, command.halt_reason, text))
+            self._phase, self._n_events = command.phase.value, len(events)
+        if self._calls is not None:
+            for call in self._calls.calls:
+                self._write_call(t, call)
+            self._calls.calls.clear()
+        bag.write("/sim/truth", t, m.truth(obs.truth))
+        bag.write("/tf", t, m.tf(self._transforms(obs)))
+
+    def on_end(self, log) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bag is not None:
+            self.bag.close()
+            self.bag = None
+
+    # --- parts ------------------------------------------------------------------------
+    def _write_frame(self, t: float, frame) -> None:
+        points_C = frame.points_C
+        if points_C.ndim != 3:
+            raise ValueError(f"recording needs organized (H, W, 3) frames, got shape {points_C.shape}")
+        z32 = np.ascontiguousarray(points_C[..., 2], dtype=np.float32)
+        m, s = self.m, frame.stamp
+        self.bag.write("/camera/depth/image_float", t, m.depth_image(s, z32, "32FC1"))
+        self.bag.write("/camera/depth/image_raw", t, m.depth_image(s, depth_mm(z32), "16UC1"))
+        self.bag.write("/camera/depth/camera_info", t, m.camera_info(s, self.intr))
+
+    def _write_call(self, t: float, call: TrackerCall) -> None:
+        m = self.m
+        self.bag.write("/palletrack/estimate", t,
+                       m.tracker_call(call.stamp, call.kind, call.state, call.prior_T_o_pallet, call.estimate, call.start_error))
+        est = call.estimate
+        if est is not None and est.valid:
+            self._est_tf = (call.stamp, est.T_o_pallet)
+            if call.points_C is not None:
+                self.bag.write("/palletrack/pallet_points", t, m.points(call.stamp, self._cropped(call)))
+
+    def _cropped(self, call: TrackerCall) -> np.ndarray:
+        """The frame's points in the tracking box at the estimated pose (what ICP matched)."""
+        from ..kinematics import se3
+        from ..tracking.sampling import crop
+
+        tracker = self._calls.tracker
+        T_C_P = se3.invert(self.kin.T_o_rgbd(call.state)) @ call.estimate.T_o_pallet
+        pts = crop(call.points_C, tracker.track_box_C(T_C_P), tracker.camera)
+        if pts.shape[0] > self.max_points:
+            pts = pts[:: int(math.ceil(pts.shape[0] / self.max_points))]
+        return pts
+
+    def _transforms(self, obs) -> list:
+        m, t, g = self.m, obs.t, obs.truth
+        out = [m.transform(t, "o", "fork_true", g.T_o_fork), m.transform(t, "o", "pallet_true", g.T_o_pallet)]
+        if self._state is not None:
+            out.append(m.transform(t, "o", "fork", self.kin.T_o_fork(self._state)))
+            out.append(m.transform(t, "o", "camera", self.kin.T_o_rgbd(self._state)))
+        if self._est_tf is not None:
+            out.append(m.transform(self._est_tf[0], "o", "pallet_estimate", self._est_tf[1]))
+        return out
+
+
+class BagRecorders:
+    """The bags of a command's runs: ``path`` itself for a single run, else one directory
+    per run under ``path`` (``<scenario>_<controller>``). :meth:`close` closes whatever a
+    failed run left open."""
+
+    def __init__(self, path: Path | str, single: bool):
+        self.path = Path(path)
+        self.single = single
+        if single and self.path.exists():
+            raise FileExistsError(f"{self.path} exists: a bag is written to a new directory")
+        self.open: list[BagRecorder] = []
+
+    def for_run(self, scenario: str):
+        def make(controller) -> BagRecorder:
+            path = self.path if self.single else self.path / f"{scenario}_{controller.name}"
+            if not self.single:
+                self.path.mkdir(parents=True, exist_ok=True)
+            rec = BagRecorder(path, controller)
+            self.open.append(rec)
+            return rec
+
+        return make
+
+    def close(self) -> None:
+        for rec in self.open:
+            rec.close()

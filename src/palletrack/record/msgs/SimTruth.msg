@@ -1,0 +1,25 @@
+# Simulation only: the ground truth at header.stamp (palletrack.sim.GroundTruth); SI, radians.
+std_msgs/Header header
+float64[16] t_o_pallet
+float64[16] t_o_fork
+float64 pallet_pitch
+float64 pallet_roll
+float64 fork_pitch
+float64 fork_roll
+float64 tilt
+float64 fork_height
+float64 reach
+float64 chassis_x
+float64 relative_tilt
+float64 relative_roll
+float64 height_offset
+bool touched_down
+float64 pallet_displacement
+float64 tip_clearance
+bool limit_switch
+float64 switch_force
+float64 heel_force
+float64 tip_force
+float64 lift_force
+float64 surface_pitch
+float64 max_penetration
