@@ -1,0 +1,240 @@
+"""Azure Kinect recordings (k4arecord ``.mkv``) without the Azure Kinect SDK.
+
+The depth track (``b16g``, 640x576 NFOV unbinned, uint16 mm) is decoded with PyAV; the
+factory calibration is the file's ``calibration.json`` attachment. The depth camera's lens
+is Brown–Conrady in OpenCV's rational form (k1..k6, p1, p2): :class:`K4aDepthCamera` builds a
+per-pixel table of undistorted rays (planar: z = 1) once by Newton's method in numpy, and a
+frame is then ``depth x table``.
+
+Calibration facts (``ModelParameters``: cx, cy, fx, fy, k1..k6, codx, cody, **p2, p1**,
+normalised to the 1024x1024 sensor, (0, 0) at the top-left pixel's corner; for NFOV
+unbinned fx = fxn*1024, cx = cxn*1024 - 192 - 0.5, cy = cyn*1024 - 180 - 0.5) are those
+measured in ``shared/NOTES.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["KinectError", "K4aDepthCamera", "DepthFrame", "read_mkv", "patch_noise", "replay_mkv"]
+
+_NFOV_OFFSET = (192, 180)  # NFOV unbinned 640x576 window in the 1024x1024 sensor
+_DEPTH_PURPOSE = "CALIBRATION_CameraPurposeDepth"
+
+
+class KinectError(ValueError):
+    """A recording that cannot be read as an Azure Kinect depth recording (one line)."""
+
+
+@dataclass(frozen=True)
+class K4aDepthCamera:
+    """The depth camera's intrinsics (pixels, NFOV unbinned) and rational distortion."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k: tuple[float, float, float, float, float, float]  # k1..k6
+    p1: float
+    p2: float
+    metric_radius: float
+
+    @classmethod
+    def from_calibration(cls, calibration: dict, width: int = 640, height: int = 576) -> "K4aDepthCamera":
+        try:
+            cams = calibration["CalibrationInformation"]["Cameras"]
+            cam = next(c for c in cams if c["Purpose"] == _DEPTH_PURPOSE)
+            p = [float(v) for v in cam["Intrinsics"]["ModelParameters"]]
+            radius = float(cam["MetricRadius"])
+        except (KeyError, TypeError, StopIteration) as exc:
+            raise KinectError(f"calibration has no depth camera entry ({_DEPTH_PURPOSE}): {exc!r}") from exc
+        if len(p) != 14:
+            raise KinectError(f"depth camera calibration has {len(p)} model parameters, expected 14")
+        if (width, height) != (640, 576):
+            raise KinectError(f"only NFOV unbinned 640x576 depth is supported, got {width}x{height}")
+        cxn, cyn, fxn, fyn, k1, k2, k3, k4, k5, k6, _codx, _cody, p2, p1 = p
+        return cls(width, height, fx=fxn * 1024, fy=fyn * 1024, cx=cxn * 1024 - _NFOV_OFFSET[0] - 0.5,
+                   cy=cyn * 1024 - _NFOV_OFFSET[1] - 0.5, k=(k1, k2, k3, k4, k5, k6), p1=p1, p2=p2, metric_radius=radius)
+
+    @property
+    def opencv_dist(self) -> np.ndarray:
+        """OpenCV's rational-model vector [k1, k2, p1, p2, k3, k4, k5, k6]."""
+        k1, k2, k3, k4, k5, k6 = self.k
+        return np.array([k1, k2, self.p1, self.p2, k3, k4, k5, k6])
+
+    def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted normalised coordinates to pixel coordinates (u, v)."""
+        xd, yd, *_ = self._forward(x, y)
+        return self.fx * xd + self.cx, self.fy * yd + self.cy
+
+    def _forward(self, x, y):
+        k1, k2, k3, k4, k5, k6 = self.k
+        p1, p2 = self.p1, self.p2
+        r2 = x * x + y * y
+        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        R = a / b
+        dR = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)  # dR/dr2
+        xd = x * R + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * R + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        jxx = R + 2 * x * x * dR + 2 * p1 * y + 6 * p2 * x
+        jxy = 2 * x * y * dR + 2 * p1 * x + 2 * p2 * y
+        jyy = R + 2 * y * y * dR + 6 * p1 * y + 2 * p2 * x
+        return xd, yd, jxx, jxy, jyy
+
+    def ray_table(self, iterations: int = 30) -> np.ndarray:
+        """(H, W, 3) undistorted rays with z = 1 through every pixel centre; NaN where the
+        inverse does not converge or the ray lies beyond ``metric_radius``."""
+        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        xd_t = (u - self.cx) / self.fx
+        yd_t = (v - self.cy) / self.fy
+        x, y = xd_t.copy(), yd_t.copy()
+        with np.errstate(all="ignore"):
+            for _ in range(iterations):
+                xd, yd, jxx, jxy, jyy = self._forward(x, y)
+                ex, ey = xd - xd_t, yd - yd_t
+                det = jxx * jyy - jxy * jxy
+                x -= (jyy * ex - jxy * ey) / det
+                y -= (jxx * ey - jxy * ex) / det
+            xd, yd, *_ = self._forward(x, y)
+            resid_px = np.hypot((xd - xd_t) * self.fx, (yd - yd_t) * self.fy)
+            ok = (resid_px < 1e-6) & (np.hypot(x, y) <= self.metric_radius)
+        rays = np.stack([x, y, np.ones_like(x)], axis=-1)
+        rays[~ok] = np.nan
+        return rays
+
+
+@dataclass(frozen=True)
+class DepthFrame:
+    """One depth frame: ``depth_mm`` (H, W) uint16 (0 invalid), ``stamp`` (s, file time)."""
+
+    depth_mm: np.ndarray
+    stamp: float
+    index: int
+
+    @property
+    def valid_share(self) -> float:
+        return float(np.count_nonzero(self.depth_mm) / self.depth_mm.size)
+
+    def points(self, rays: np.ndarray) -> np.ndarray:
+        """Organized (H, W, 3) points in the depth camera's optical frame (m), NaN invalid."""
+        z = np.where(self.depth_mm > 0, self.depth_mm * 1e-3, np.nan)
+        return rays * z[..., None]
+
+
+def read_mkv(path: Path | str, max_frames: int | None = None) -> tuple[K4aDepthCamera, list[DepthFrame]]:
+    """The depth camera and the depth frames of a k4arecord ``.mkv``.
+
+    Raises :class:`KinectError` (one line) for a file that is missing, truncated, corrupted or
+    has no DEPTH track / calibration attachment.
+    """
+    import av
+
+    path = Path(path)
+    if not path.is_file():
+        raise KinectError(f"{path}: no such file")
+    try:
+        with av.open(str(path)) as container:
+            depth = [s for s in container.streams if s.metadata.get("title") == "DEPTH"]
+            if not depth:
+                titles = [s.metadata.get("title", "?") for s in container.streams]
+                raise KinectError(f"{path}: no DEPTH track (tracks: {', '.join(titles)})")
+            attach = [a for a in container.streams.attachments if a.name == "calibration.json"]
+            if not attach:
+                raise KinectError(f"{path}: no calibration.json attachment")
+            try:
+                calibration = json.loads(bytes(attach[0].data))
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise KinectError(f"{path}: calibration.json attachment is not JSON: {exc}") from exc
+            stream = depth[0]
+            camera = K4aDepthCamera.from_calibration(calibration, stream.codec_context.width, stream.codec_context.height)
+            frames = []
+            for i, frame in enumerate(container.decode(stream)):
+                a = frame.to_ndarray()
+                if a.shape != (camera.height, camera.width) or a.dtype != np.uint16:
+                    raise KinectError(f"{path}: depth frame {i} is {a.shape} {a.dtype}, expected 576x640 uint16")
+                stamp = float(frame.time) if frame.time is not None else math.nan
+                frames.append(DepthFrame(np.ascontiguousarray(a), stamp, i))
+                if max_frames is not None and len(frames) >= max_frames:
+                    break
+    except av.FFmpegError as exc:
+        raise KinectError(f"{path}: not a readable Matroska recording ({type(exc).__name__}: {exc})") from exc
+    if not frames:
+        raise KinectError(f"{path}: the DEPTH track holds no decodable frame (truncated?)")
+    return camera, frames
+
+
+def patch_noise(points: np.ndarray, patch: int = 11, bins_m=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5)) -> list[dict]:
+    """Per-pixel noise by distance: a plane fitted to each fully valid ``patch`` x ``patch``
+    block, the RMS of its residuals along the normal; the median of those per distance bin.
+
+    Returns one dict per bin with a patch: ``lo``, ``hi`` (m), ``patches``, ``median_std_mm``.
+    """
+    H, W, _ = points.shape
+    h, w = H // patch, W // patch
+    blocks = points[: h * patch, : w * patch].reshape(h, patch, w, patch, 3).transpose(0, 2, 1, 3, 4).reshape(-1, patch * patch, 3)
+    blocks = blocks[np.all(np.isfinite(blocks), axis=(1, 2))]
+    centred = blocks - blocks.mean(axis=1, keepdims=True)
+    # smallest singular value / sqrt(n) = RMS distance to the best plane
+    s = np.linalg.svd(centred, compute_uv=False)[:, -1] / math.sqrt(patch * patch)
+    dist = np.linalg.norm(blocks.mean(axis=1), axis=1)
+    out = []
+    for lo, hi in zip(bins_m[:-1], bins_m[1:]):
+        sel = (dist >= lo) & (dist < hi)
+        if np.any(sel):
+            out.append({"lo": lo, "hi": hi, "patches": int(sel.sum()), "median_std_mm": float(np.median(s[sel]) * 1e3)})
+    return out
+
+
+def replay_mkv(path: Path | str, out: Path, args) -> int:
+    """``palletrack replay file.mkv``: the frames, their unprojection, the noise by distance,
+    and the tracker's front end (its start) on each frame at a nominal fork state.
+
+    The recording holds no truck state and no pallet: the tracker is started as if the fork
+    stood at the middle of its height range, flat, and says what it found (in a scene
+    without a pallet: too few points in the pallet's box, or a reference made of whatever
+    lies there). Nothing is tracked; the use is to check the reader and the sensor model.
+    """
+    from ..config import load_config
+    from ..kinematics import ForkState, make_kinematics
+    from ..tracking import make_tracker
+
+    try:
+        camera, frames = read_mkv(path)
+    except KinectError as exc:
+        from .replay import ReplayError
+
+        raise ReplayError(str(exc)) from exc
+    cfg = load_config(args.config, args.overrides)
+    tracker = make_tracker(cfg)
+    lo, hi = make_kinematics(cfg).geometry.fork_height_range
+    rays = camera.ray_table()
+    rows = []
+    for f in frames:
+        pts = f.points(rays)
+        state = ForkState(reach=0.0, fork_height=0.5 * (lo + hi), tilt=0.0, limit_switch=True, stamp=f.stamp)
+        try:
+            tracker.start(pts.astype(np.float32), state)
+            front = f"started: reference of {len(tracker.reference)} points (not a pallet)"
+        except ValueError as exc:
+            front = f"tracking could not start: {exc}"
+        valid = f.depth_mm[f.depth_mm > 0]
+        rows.append({"index": f.index, "stamp_s": f.stamp, "size": [camera.width, camera.height],
+                     "valid_share": round(f.valid_share, 4), "depth_min_mm": int(valid.min()),
+                     "depth_max_mm": int(valid.max()), "depth_median_mm": float(np.median(valid)),
+                     "noise_by_distance": patch_noise(pts), "tracker": front})
+    (out / "kinect.json").write_text(json.dumps({"source": str(path), "camera": camera.__dict__, "frames": rows}, indent=2) + "\n")
+    for r in rows:
+        print(f"frame {r['index']} t={r['stamp_s']:.3f} s {r['size'][0]}x{r['size'][1]} valid {100 * r['valid_share']:.1f} % "
+              f"depth {r['depth_min_mm']}-{r['depth_max_mm']} mm; {r['tracker']}")
+        for b in r["noise_by_distance"]:
+            print(f"  {b['lo']:.1f}-{b['hi']:.1f} m: median patch std {b['median_std_mm']:.2f} mm ({b['patches']} patches)")
+    print(f"wrote {out / 'kinect.json'}")
+    return 0

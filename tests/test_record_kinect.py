@@ -1,0 +1,104 @@
+"""Reading the real Azure Kinect recording (shared/data/real, MIT) without the Azure Kinect SDK."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("av", reason="the kinect extra is not installed (pip install 'palletrack[kinect]')")
+
+from palletrack.record.kinect import K4aDepthCamera, KinectError, patch_noise, read_mkv  # noqa: E402
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+MKV, CALIB = REAL / "k4a_recording.mkv", REAL / "k4a_calibration.json"
+pytestmark = pytest.mark.skipif(not MKV.is_file(), reason=f"the real Kinect recording is not at {MKV}")
+
+
+@pytest.fixture(scope="module")
+def recording():
+    return read_mkv(MKV)
+
+
+@pytest.fixture(scope="module")
+def rays(recording):
+    return recording[0].ray_table()
+
+
+def test_depth_track_decodes_as_measured(recording):
+    camera, frames = recording
+    assert len(frames) == 1
+    d = frames[0].depth_mm
+    assert d.shape == (576, 640) and d.dtype == np.uint16
+    valid = d[d > 0]
+    assert (valid.min(), valid.max()) == (165, 3690)
+    assert abs(np.median(valid) - 1491) <= 1
+    assert abs((1 - frames[0].valid_share) - 0.235) < 0.005
+
+
+def test_intrinsics_from_the_attachment_equal_the_calibration_file(recording):
+    camera, _ = recording
+    assert camera == K4aDepthCamera.from_calibration(json.loads(CALIB.read_text()))
+    expected = dict(fx=504.61, fy=504.73, cx=332.78, cy=348.83)
+    for name, value in expected.items():
+        assert getattr(camera, name) == pytest.approx(value, abs=0.01), name
+    np.testing.assert_allclose(camera.k, [0.5479, -0.0210, -0.0027, 0.8897, 0.0861, -0.0139], atol=1e-4)
+    assert camera.p1 == pytest.approx(2.06e-5, rel=0.01) and camera.p2 == pytest.approx(-7.21e-5, rel=0.01)
+
+
+def test_ray_table_reprojects_onto_the_pixel_centres(recording, rays):
+    camera, _ = recording
+    ok = np.isfinite(rays[..., 0])
+    assert ok.mean() > 0.95  # only the far corners lie beyond the model's radius
+    u, v = camera.distort(rays[..., 0][ok], rays[..., 1][ok])
+    uu, vv = np.meshgrid(np.arange(640.0), np.arange(576.0))
+    assert np.max(np.hypot(u - uu[ok], v - vv[ok])) < 1e-6  # pixels
+
+
+def test_ray_table_matches_opencv(recording, rays):
+    cv2 = pytest.importorskip("cv2", reason="OpenCV not installed (only a cross-check)")
+    camera, _ = recording
+    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])
+    uu, vv = np.meshgrid(np.arange(640.0), np.arange(576.0))
+    pix = np.stack([uu, vv], -1).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    xy = cv2.undistortPointsIter(pix, K, camera.opencv_dist, None, None, crit).reshape(576, 640, 2)
+    ok = np.isfinite(rays[..., 0])
+    assert np.max(np.abs(xy[ok] - rays[..., :2][ok])) < 1e-9
+
+
+def test_unprojected_table_and_walls_lie_on_planes_within_the_sensor_noise(recording, rays):
+    _, frames = recording
+    bins = patch_noise(frames[0].points(rays))
+    assert [b["lo"] for b in bins][:4] == [0.5, 1.0, 1.5, 2.0]
+    for b in bins:
+        # Microsoft's spec: random error std <= 17 mm; here well below it, growing with distance
+        assert 0.1 < b["median_std_mm"] < 5.0, b
+    stds = [b["median_std_mm"] for b in bins]
+    assert stds == sorted(stds)
+
+
+def test_truncated_and_corrupted_copies_give_a_clear_error(tmp_path):
+    data = MKV.read_bytes()
+    cases = {"truncated.mkv": data[:4000], "corrupted.mkv": data[:64] + bytes(len(data) - 64), "empty.mkv": b""}
+    for name, content in cases.items():
+        p = tmp_path / name
+        p.write_bytes(content)
+        with pytest.raises(KinectError) as err:
+            read_mkv(p)
+        assert str(p) in str(err.value) and "\n" not in str(err.value), name
+    with pytest.raises(KinectError, match="no such file"):
+        read_mkv(tmp_path / "missing.mkv")
+
+
+def test_replay_of_the_mkv_reports_frames_noise_and_the_tracker_front_end(tmp_path, capsys):
+    from palletrack.cli import main
+
+    assert main(["replay", str(MKV), "--out", str(tmp_path)]) == 0
+    out = json.loads((tmp_path / "kinect.json").read_text())
+    (frame,) = out["frames"]
+    assert (frame["depth_min_mm"], frame["depth_max_mm"]) == (165, 3690)
+    assert frame["tracker"].startswith(("started:", "tracking could not start:"))
+    assert "median patch std" in capsys.readouterr().out
