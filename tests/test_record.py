@@ -159,3 +159,30 @@ def test_a_bag_without_depth_is_a_one_line_error(tmp_path):
 def test_a_directory_that_is_no_bag_is_an_error(tmp_path):
     with pytest.raises(ReplayError, match="not a ROS 2 bag"):
         replay_bag(tmp_path)
+
+
+def test_foxglove_layout_refers_to_recorded_topics_and_fields(recorded):
+    import json
+    import re
+    from pathlib import Path
+
+    path, _, _ = recorded
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
+    _, msgs = _decoded(path)
+    first = {}
+    for topic, _, _, dec in msgs:
+        first.setdefault(topic, dec)
+    refs = []
+    for panel in layout["configById"].values():
+        refs += [p["value"] for p in panel.get("paths", [])]
+        if "imageMode" in panel:
+            refs += [panel["imageMode"]["imageTopic"], panel["imageMode"]["calibrationTopic"]]
+        refs += list(panel.get("topics", {}))
+    assert len(refs) >= 9
+    for ref in refs:
+        m = re.fullmatch(r"(/[\w/]+)(\{[^}]*\})?(?:\.(\w+))?", ref)
+        assert m, ref
+        topic, _, fld = m.groups()
+        assert topic in first, ref
+        if fld:
+            assert hasattr(first[topic], fld), ref
