@@ -73,16 +73,15 @@ def run_scenario(
     # frame (or the measured compute time when that is null) while the physics goes on
     runner = ScheduledRunner(tracker, cfg.sim.tracker_latency_s)
     ctl = make_controller(cfg, kind, tracker=tracker, kinematics=kin, runner=runner)
-    recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
-    if extra_recorder is not None:
-        recorder = _Both(recorder, extra_recorder(ctl))
+    est_recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
+    recorder = est_recorder if extra_recorder is None else _Both(est_recorder, extra_recorder(ctl))
     wall0 = time.perf_counter()
     try:
         log = run_episode(env, ctl, scenario.max_duration_s, recorder=recorder, tail_s=settle_s)
     finally:
         env.close()
     wall = time.perf_counter() - wall0
-    estimates = recorder.estimates()
+    estimates = est_recorder.estimates()
     wd = ctl.mem.withdrawal
     bound = round(wd.distance_bound, 4) if wd is not None else None
     record = summarize(log, estimates, kind, name, wall, ctl.events, bound, ctl.params.mode)
