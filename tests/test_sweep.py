@@ -389,3 +389,25 @@ def test_a_worker_that_cannot_start_stops_the_sweep_without_error_rows(tmp_path,
     with pytest.raises(SweepError, match=r"a worker process could not start a run: worker process died \(exit code 1\)"):
         run_sweep(mini(), out=tmp_path, n=4, workers=2, run_fn=fake_run)
     assert read_rows(tmp_path)[0] == []
+
+
+def always_raising_run(task):
+    raise ValueError("the simulator is broken for everyone")
+
+
+def test_many_identical_errors_stop_the_sweep_and_retry_errors_runs_them_again(tmp_path):
+    from palletrack.sweep.runner import MAX_SAME_ERRORS
+
+    with pytest.raises(SweepError, match=f"{MAX_SAME_ERRORS} runs in a row failed with: ValueError: the simulator"):
+        run_sweep(mini(), out=tmp_path, n=MAX_SAME_ERRORS + 4, workers=2, run_fn=always_raising_run)
+    assert len(read_rows(tmp_path)[0]) == MAX_SAME_ERRORS
+    with pytest.raises(SweepError, match="--retry-errors continues a sweep: it needs --resume"):
+        run_sweep(mini(), out=tmp_path / "other", retry_errors=True, run_fn=fake_run)
+    s = run_sweep(mini(), out=tmp_path, n=MAX_SAME_ERRORS + 4, workers=2, run_fn=fake_run, resume=True,
+                  retry_errors=True)
+    assert (s.done_before, s.ran) == (0, MAX_SAME_ERRORS + 4)
+    rows = read_rows(tmp_path)[0]
+    assert sorted(r["index"] for r in rows) == list(range(MAX_SAME_ERRORS + 4))
+    assert "error" not in {r["outcome"] for r in rows}
+    (aside,) = tmp_path.glob("errors-*.jsonl")
+    assert len(aside.read_text().splitlines()) == MAX_SAME_ERRORS

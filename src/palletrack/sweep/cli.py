@@ -60,7 +60,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                             "(or --no-progress)")) from None
     try:
         s = run_sweep(args.spec, out=args.out, n=args.n, workers=args.workers, backend=args.backend,
-                      address=args.address, resume=args.resume, seed=args.seed, progress=progress)
+                      address=args.address, resume=args.resume, seed=args.seed, progress=progress,
+                      retry_errors=args.retry_errors)
     except SweepError as exc:
         raise _command_error(exc) from exc
     print(f"sweep: {sum(s.counts.values())} of {s.planned} runs stored in {s.out} "
@@ -93,6 +94,8 @@ def add_sweep_parsers(subparsers) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--out", type=Path, default=Path("out/sweep"))
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping finished runs")
+    p.add_argument("--retry-errors", action="store_true",
+                   help="with --resume: run the runs stored as error again (their rows are set aside)")
     p.add_argument("--seed", type=int, default=None, help="replace the spec's seed")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_sweep)

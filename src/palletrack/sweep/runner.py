@@ -23,6 +23,9 @@ BACKENDS = ("local", "ray")
 
 #: What differs between two runs of the same draw: where, when and how fast it ran (the
 #: tracker's measured compute time included). Everything else must be equal on any backend.
+#: This many runs in a row failing with the same error message stop the sweep.
+MAX_SAME_ERRORS = 10
+
 MEASURED_FIELDS = ("wall_time_s", "cpu_time_s", "worker", "backend", "finished")
 MEASURED_RECORD_FIELDS = ("wall_time_s", "tracker_latency_median_ms")
 
@@ -128,13 +131,17 @@ def run_sweep(
     seed: int | None = None,
     progress: Progress | None = None,
     run_fn: RunFn | None = None,
+    retry_errors: bool = False,
 ) -> SweepSummary:
     """Run a sweep into ``out`` (see :mod:`palletrack.sweep`).
 
     ``spec``: a parsed spec, a YAML path, or None for the built-in default. ``n``: runs
     0..n-1 (default: the spec's ``runs``; a larger n on ``--resume`` extends the sweep).
     ``seed`` replaces the spec's seed. ``run_fn`` replaces the simulation (tests).
-    Every draw is validated before the first run starts.
+    ``retry_errors`` (with ``resume``) runs the runs stored as ``error`` again.
+    Every draw is validated before the first run starts. :data:`MAX_SAME_ERRORS` runs in a
+    row failing with the same error stop the sweep (:class:`SweepError`): that is a broken
+    installation or a bug, not a finding.
     """
     if backend not in BACKENDS:
         raise SweepError(f"unknown backend {backend!r}: expected {' or '.join(BACKENDS)}")
@@ -158,7 +165,7 @@ def run_sweep(
     progress = progress or _NoProgress()
     t0 = time.perf_counter()
     try:
-        stored = store.open(spec, runs, resume)
+        stored = store.open(spec, runs, resume, retry_errors)
         done = {r["index"] for r in stored}
         counts = Counter(r["outcome"] for r in stored)
         todo = [i for i in range(runs) if i not in done]
@@ -174,7 +181,7 @@ def run_sweep(
             from .ray_tasks import run_ray
 
             results = run_ray(tasks, fn, workers, spec.run_time_limit_s, address)
-        ran = 0
+        ran, same_errors, last_error = 0, 0, None
         try:
             for result in results:
                 row = make_row(draws[result["index"]], result, spec, backend)
@@ -182,6 +189,18 @@ def run_sweep(
                 ran += 1
                 counts[row["outcome"]] += 1
                 progress.update(row, counts)
+                if row["error"] is None:
+                    same_errors = 0
+                elif row["error"] == last_error:
+                    same_errors += 1
+                else:
+                    same_errors = 1
+                last_error = row["error"]
+                if same_errors >= MAX_SAME_ERRORS:
+                    raise SweepError(
+                        f"{same_errors} runs in a row failed with: {last_error}; fix that, then continue with "
+                        "--resume --retry-errors"
+                    )
         finally:
             results.close()
     finally:

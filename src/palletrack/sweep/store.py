@@ -5,6 +5,7 @@ Layout of the output directory::
     sweep.json    the spec's hash, seed, planned runs, the normalized spec (written first)
     spec.yaml     the spec as given
     runs.jsonl    one row per finished run (any order), appended and flushed per run
+    errors-*.jsonl error rows set aside by ``--resume --retry-errors`` (their runs ran again)
     .lock         held while a sweep writes (a second sweep into the same directory stops)
 
 Why JSON Lines and not Parquet: a row is one ``write`` of one line, flushed and fsynced, so
@@ -83,10 +84,15 @@ class ResultsStore:
     def rows_path(self) -> Path:
         return self.out / ROWS_FILE
 
-    def open(self, spec: SweepSpec, runs: int, resume: bool) -> list[dict]:
+    def open(self, spec: SweepSpec, runs: int, resume: bool, retry_errors: bool = False) -> list[dict]:
         """Start a sweep in ``out`` or, with ``resume``, continue the one there; return the
         rows already stored. Raises :class:`SweepError` for a directory holding another
-        sweep, a changed spec on resume, or a sweep running there right now."""
+        sweep, a changed spec on resume, or a sweep running there right now.
+
+        ``retry_errors`` (with ``resume``): the rows with outcome ``error`` are moved from
+        ``runs.jsonl`` to ``errors-<time>.jsonl``, so those runs are run again."""
+        if retry_errors and not resume:
+            raise SweepError("--retry-errors continues a sweep: it needs --resume")
         self.out.mkdir(parents=True, exist_ok=True)
         self._take_lock()
         meta_path = self.out / META_FILE
@@ -125,10 +131,23 @@ class ResultsStore:
         for row in rows:
             if row.get("spec_hash") != spec.hash:
                 raise SweepError(f"{self.rows_path}: run {row['index']} has spec hash {row.get('spec_hash')}")
+        if retry_errors:
+            rows = self._set_aside_errors(rows)
         return rows
 
+    def _set_aside_errors(self, rows: list[dict]) -> list[dict]:
+        errors = [r for r in rows if r["outcome"] == "error"]
+        if not errors:
+            return rows
+        keep = [r for r in rows if r["outcome"] != "error"]
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        with open(self.out / f"errors-{stamp}.jsonl", "a", encoding="utf-8") as f:
+            f.writelines(_line(r) for r in errors)
+        _write_atomic(self.rows_path, "".join(_line(r) for r in keep))
+        return keep
+
     def append(self, row: dict) -> None:
-        line = json.dumps(row, allow_nan=False, separators=(",", ":")) + "\n"
+        line = _line(row)
         with open(self.rows_path, "a", encoding="utf-8") as f:
             f.write(line)
             f.flush()
@@ -151,6 +170,10 @@ class ResultsStore:
         if self._lock is not None:
             self._lock.close()
             self._lock = None
+
+
+def _line(row: dict) -> str:
+    return json.dumps(row, allow_nan=False, separators=(",", ":")) + "\n"
 
 
 def _write_atomic(path: Path, text: str) -> None:
