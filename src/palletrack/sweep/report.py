@@ -99,6 +99,11 @@ def _normalize_reason(reason: str | None) -> str:
     return text if len(text) <= 110 else text[:107] + "..."
 
 
+def _reason(row: Mapping[str, Any]) -> str | None:
+    """Why the run is not completed (rows of older sweeps have no ``reason``)."""
+    return row.get("reason") or row.get("halt_reason") or row.get("error")
+
+
 def _cmd(row: Mapping[str, Any]) -> str:
     return f"`{row['command']}`"
 
@@ -180,7 +185,7 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
         out.append(_outcome_table(ordered, outcomes, name) + "\n")
 
     out.append("## Halt and timeout reasons of the proposed controller\n")
-    reasons = Counter(_normalize_reason(r["halt_reason"]) for r in rows
+    reasons = Counter(_normalize_reason(_reason(r)) for r in rows
                       if r["controller"] == "proposed" and r["outcome"] in ("halted", "timeout"))
     out.append(_table(["runs", "reason (numbers as #)"], [[n, f"`{t}`"] for t, n in reasons.most_common(25)])
                if reasons else "none")
@@ -190,15 +195,14 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
     drag = sorted((r for r in rows if r["outcome"] == "dragged"), key=lambda r: -(_rec(r, "drag_mm") or 0.0))
     out.append(f"### Dragged ({len(drag)})\n")
     out.append(_run_list(drag, [("drag", lambda r: f"{_rec(r, 'drag_mm')} mm"),
-                                ("halt reason", lambda r: r["halt_reason"])]) + "\n")
+                                ("controller's halt reason", lambda r: r["halt_reason"])]) + "\n")
     unsafe = [r for r in rows if r["outcome"] == "unsafe"]
     out.append(f"### Unsafe ({len(unsafe)})\n")
     out.append(_run_list(unsafe, [("tip clearance", lambda r: f"{_rec(r, 'final_tip_clearance_m')} m"),
                                   ("final phase", lambda r: _rec(r, "final_phase"))]) + "\n")
     missed = [r for r in clean if r["controller"] == "proposed" and r["outcome"] != "completed"]
     out.append(f"### Proposed controller, feasible and fault-free, not completed ({len(missed)})\n")
-    out.append(_run_list(missed, [("outcome", lambda r: r["outcome"]),
-                                  ("reason", lambda r: r["halt_reason"] or r["error"])]) + "\n")
+    out.append(_run_list(missed, [("outcome", lambda r: r["outcome"]), ("reason", lambda r: _reason(r))]) + "\n")
     errors = [r for r in rows if r["outcome"] == "error"]
     out.append(f"### Errors ({len(errors)})\n")
     out.append(_run_list(errors, [("error", lambda r: r["error"])]) + "\n")
@@ -206,7 +210,7 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
     out.append(f"### Infeasible ({len(infeasible)})\n")
     out.append(_run_list(infeasible, [("outcome", lambda r: r["outcome"]),
                                       ("needed", lambda r: f"{r['required_tilt_deg']:+.2f}°"),
-                                      ("reason", lambda r: r["halt_reason"] or r["error"])]) + "\n")
+                                      ("reason", lambda r: _reason(r))]) + "\n")
 
     if plots:
         out.append("## Plots\n")
@@ -222,12 +226,12 @@ def _targets(rows: list[dict]) -> str:
         return "no runs of the proposed controller\n"
     c = Counter(r["outcome"] for r in prop)
     nonc = [r for r in prop if r["outcome"] != "completed"]
-    unexplained = [r for r in nonc if r["outcome"] not in ("halted", "timeout") or not r["halt_reason"]]
+    unexplained = [r for r in nonc if r["outcome"] not in ("halted", "timeout") or not _reason(r)]
     clean = [r for r in prop if r["feasible"] and r["fault"] == "none"]
     done = sum(r["outcome"] == "completed" for r in clean)
     infeasible = [r for r in prop if not r["feasible"]]
     inf_halted = [r for r in infeasible if r["outcome"] == "halted"]
-    inf_tilt = [r for r in inf_halted if "tilt" in (r["halt_reason"] or "").lower()]
+    inf_tilt = [r for r in inf_halted if "tilt" in (_reason(r) or "").lower()]
     rate = done / len(clean) if clean else float("nan")
 
     def ok(flag: bool) -> str:

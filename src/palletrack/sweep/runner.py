@@ -93,6 +93,9 @@ def make_row(draw: DrawnRun, result: Mapping[str, Any], spec: SweepSpec, backend
         "required_tilt_deg": draw.feasibility.required_tilt_deg,
         "infeasible_reason": draw.feasibility.reason,
         "outcome": result["outcome"],
+        # why it is not "completed": the outcome's own reason (classify), else the controller's
+        # halt reason, else the error
+        "reason": record.get("outcome_reason") or record.get("halt_reason") or result.get("error"),
         "halt_reason": record.get("halt_reason"),
         "error": result.get("error"),
         "traceback": result.get("traceback"),
