@@ -25,7 +25,7 @@ import yaml
 
 from .errors import SpecError
 from .feasibility import Feasibility, feasibility, surface_angle_deg
-from .spec import Parameter, SweepSpec, freeze
+from .spec import WORKER_OVERRIDES, Parameter, SweepSpec, freeze
 
 __all__ = [
     "MAX_ATTEMPTS",
@@ -42,20 +42,6 @@ __all__ = [
 
 MAX_ATTEMPTS = 20
 
-#: Appended to every run unless the spec sets the key itself, and part of the run's
-#: overrides, so the re-run command reproduces the run exactly:
-#: - one tracker thread and one ray-casting thread per worker (the workers fill the cores);
-#: - the OpenGL depth renderer, pinned: with ``auto`` the camera falls back to ray casting
-#:   where no GL context can be made (a cluster node without EGL, a process that imported
-#:   mujoco before ``MUJOCO_GL=egl`` was set), and the two images differ enough to change an
-#:   estimate's last digits; ray casting also costs about 7x the CPU time (the camera is
-#:   most of a run's cost). Pinned, a node without GL fails loudly (error rows); a spec for
-#:   such nodes sets ``sim.camera.backend: {fixed: raycast}``.
-WORKER_OVERRIDES: Mapping[str, Any] = {
-    "tracker.num_threads": 1,
-    "sim.camera.raycast_threads": 1,
-    "sim.camera.backend": "renderer",
-}
 #: The environment the renderer needs (set by the backends, and in front of the re-run command).
 RENDER_ENV: Mapping[str, str] = {"MUJOCO_GL": "egl"}
 

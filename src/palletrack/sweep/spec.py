@@ -60,12 +60,28 @@ __all__ = [
     "load_spec",
     "default_spec_path",
     "config_keys",
+    "WORKER_OVERRIDES",
     "possible_values",
     "describe_parameter",
     "freeze",
 ]
 
 SPEC_VERSION = 1
+
+#: Appended to every run unless the spec sets the key itself, and part of the run's
+#: overrides, so the re-run command reproduces the run exactly (and of the spec's hash):
+#: - one tracker thread and one ray-casting thread per worker (the workers fill the cores);
+#: - the OpenGL depth renderer, pinned: with ``auto`` the camera falls back to ray casting
+#:   where no GL context can be made (a cluster node without EGL, a process that imported
+#:   mujoco before ``MUJOCO_GL=egl`` was set), and the two images differ enough to change an
+#:   estimate's last digits; ray casting also costs about 7x the CPU time (the camera is
+#:   most of a run's cost). Pinned, a node without GL fails loudly (error rows, and ten in a
+#:   row stop the sweep); a spec for such nodes sets ``sim.camera.backend: {fixed: raycast}``.
+WORKER_OVERRIDES: Mapping[str, Any] = {
+    "tracker.num_threads": 1,
+    "sim.camera.raycast_threads": 1,
+    "sim.camera.backend": "renderer",
+}
 SNAP_MODES = ("physics_period",)
 _TOP_KEYS = {"version", "seed", "runs", "run_time_limit_s", "scenario", "controller", "parameters", "faults"}
 
@@ -169,6 +185,7 @@ class SweepSpec:
 def spec_hash(normalized: Mapping[str, Any], seed: int) -> str:
     body = {k: v for k, v in normalized.items() if k not in ("runs", "seed")}
     body["seed"] = int(seed)
+    body["worker_overrides"] = dict(WORKER_OVERRIDES)
     text = json.dumps(body, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
