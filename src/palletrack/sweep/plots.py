@@ -81,7 +81,12 @@ def drag_distribution(rows: Sequence[Mapping], path: Path) -> Path:
         ax.hist(np.clip(ds, 0.0, 999.0), bins=edges, histtype="step", lw=1.5, label=f"{ctl} ({len(ds)} runs)")
     ax.axvline(limit_mm, color="tab:red", ls=":", label=f"drag limit {limit_mm:g} mm")
     ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlim(0.0, 1000.0)
     ax.set_yscale("log")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    ax.yaxis.set_major_formatter(ScalarFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("drag during withdrawal (mm)")
     ax.set_ylabel("runs")
     ax.set_title("Drag distribution")
@@ -128,7 +133,8 @@ def proposed_outcome_map(rows: Sequence[Mapping], path: Path) -> Path:
         lo, hi = ranges.pop()
         for x in (-hi, -lo):
             ax.axvline(x, color="tab:red", ls=":", lw=1.0)
-        ax.text(-lo, 0.98, " tilt range", color="tab:red", fontsize=7, va="top", transform=ax.get_xaxis_transform())
+        ax.text(-lo, 0.98, "tilt range ", color="tab:red", fontsize=7, va="top", ha="right",
+                transform=ax.get_xaxis_transform())
     ax.set_yticks(range(len(faults)))
     ax.set_yticklabels(faults, fontsize=7)
     ax.set_xlabel("surface slope (deg, + up / - down)")
