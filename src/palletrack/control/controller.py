@@ -31,17 +31,19 @@ needs no tracking (it logs estimates when it has a tracker).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from ..kinematics import ForkState, TruckKinematics
 from ..tracking.estimate import TrackingEstimate
 from ..tracking.frame import Frame
-from ..tracking.surface import SurfaceEstimate, estimate_surface
+from ..tracking.surface import SurfaceEstimate
 from .command import ForkCommand, Phase
+from . import fast
 from .history import StateHistory
 from .inputs import InputGate, SwitchDebouncer, malformed_frame
+from .memory import Memory, StepInfo
 from .params import ControllerParams
 from .tracking_runner import ScheduledRunner, TrackerLike, TrackingJob, TrackingResult, TrackingRunner
 from .withdrawal import WithdrawalMonitor
@@ -50,58 +52,6 @@ __all__ = ["StepInfo", "UnloadController", "NoTiltControl", "make_controller"]
 
 _TILT_SLACK = math.radians(1.0)  # a tilt sensor may read a little past the mechanical stops
 _ACTIVE = (Phase.LOWERING, Phase.ALIGNING, Phase.WITHDRAWING)
-
-
-@dataclass
-class StepInfo:
-    """What the controller did in its last step, for logs and plots."""
-
-    t: float
-    phase: Phase
-    estimates: list[TrackingEstimate] = field(default_factory=list)  # results that arrived this step
-    estimate_stamps: list[float] = field(default_factory=list)  # their frames' stamps
-    tilt_reference: float = float("nan")
-    line_height_error: float = float("nan")  # withdrawal: target height - measured (m)
-    withdrawn: float = 0.0  # withdrawal: odometry travel since it started (m)
-    event: str | None = None
-
-    @property
-    def estimate(self) -> TrackingEstimate | None:
-        """The newest estimate that arrived this step, if any."""
-        return self.estimates[-1] if self.estimates else None
-
-
-@dataclass
-class _Memory:
-    t0: float | None = None
-    now: float | None = None
-    last_state: ForkState | None = None  # newest accepted, switch debounced
-    last_frame_rx: float = -math.inf  # receive time of the newest accepted frame
-    last_rejection: str | None = None
-    rejections: dict[str, int] = field(default_factory=dict)
-    start_height: float | None = None
-    tilt_reference: float | None = None
-    invalid_frames: int = 0
-    estimate: TrackingEstimate | None = None  # newest valid estimate
-    estimate_stamp: float = -math.inf  # its frame's stamp
-    estimate_state: ForkState | None = None  # the fork state at that frame
-    start_submitted: bool = False
-    tracking: bool = False
-    release_height: float | None = None
-    align_since: float | None = None
-    aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
-    aligned_poses: list[tuple[np.ndarray, float]] = field(default_factory=list)  # their (T_o_pallet, odometry)
-    stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
-    witness_since: float | None = None
-    withdrawal: WithdrawalMonitor | None = None
-    withdraw_ok_stamp: float = -math.inf  # frame stamp of the newest estimate that passed the withdrawal check
-    touched: bool = False  # fast mode: the pallet has met the surface (switch or tracker)
-    surface: SurfaceEstimate | None = None  # fast mode: newest valid landing-surface measurement
-    surface_stamp: float = -math.inf
-    surface_height: float = math.nan  # fork height at that frame
-    rate_hz: float = 0.0  # tracking rate: smoothed 1 / interval between valid estimates' frames
-    rate_stamp: float = -math.inf
-    events: list[tuple[float, str]] = field(default_factory=list)
 
 
 class UnloadController:
@@ -141,7 +91,7 @@ class UnloadController:
     def reset(self) -> None:
         self.phase = Phase.IDLE
         self.halt_reason: str | None = None
-        self.mem = _Memory()
+        self.mem = Memory()
         self.gate = InputGate(self.params.max_frame_age)
         self.history = StateHistory(self.params.state_history)
         self.switch = SwitchDebouncer(self.params.switch_debounce)
@@ -284,7 +234,9 @@ class UnloadController:
             self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
             return None
         m.last_frame_rx = now
-        extra = self._surface_job(frame, state)
+        fast_surface = (self.params.mode == "fast" and self.needs_tracking and self.phase is Phase.LOWERING
+                        and not m.touched)
+        extra = fast.surface_job(self.kin, frame, state) if fast_surface else None
         if not m.start_submitted:
             if self.phase is Phase.WITHDRAWING:
                 return None  # nothing to compare with
@@ -296,15 +248,6 @@ class UnloadController:
             return None
         self.runner.submit(TrackingJob(frame, state, "update", prior, extra), now)
         return None
-
-    def _surface_job(self, frame: Frame, state: ForkState):
-        """Fast mode, pallet still carried: measure the landing surface on this frame too."""
-        if self.params.mode != "fast" or not self.needs_tracking or self.phase is not Phase.LOWERING or self.mem.touched:
-            return None
-        kin = self.kin
-        pg = kin.pallet
-        T_o_C, T_o_pallet = kin.T_o_rgbd(state), kin.T_o_pallet(state)
-        return lambda: estimate_surface(frame.points_C, T_o_C, T_o_pallet, (pg.length, pg.width, pg.height))
 
     # --- tracking -----------------------------------------------------------------------
     def _tracking_needed(self) -> bool:
@@ -430,33 +373,12 @@ class UnloadController:
             if m.release_height - s.fork_height >= p.release_extra_descent:
                 self._set_phase(info, Phase.ALIGNING, now)
                 return self._aligning(info, now, s)
-        lift = -self._descent_speed(now, s)
+        lift = -p.lower_speed
+        if p.mode == "fast" and self.needs_tracking:  # the baseline keeps the paper's descent
+            lift = -fast.descent_speed(p, m, now, s, (self._tilt_lo, self._tilt_hi) if self.adjusts_tilt else None)
         if p.alternate_tilt_and_height and abs(m.tilt_reference - s.tilt) > p.tilt_settle:
             lift = 0.0
         return self._command(info, lift, 0.0)
-
-    def _descent_speed(self, now: float, s: ForkState) -> float:
-        """The paper's constant speed; in fast mode faster while a fresh surface measurement
-        says the carried pallet is well clear of it (and the fork pre-tilts to it)."""
-        m, p = self.mem, self.params
-        if p.mode != "fast" or not self.needs_tracking:  # the baseline keeps the paper's descent
-            return p.lower_speed
-        # the paper moves 10 mm per estimate (0.05 m/s at 5 Hz): keep that per estimate
-        contact = max(p.lower_speed, min(p.lower_speed * self._rate_now(now) / 5.0, p.fast_contact_speed_max))
-        if m.touched or m.surface is None or now - m.surface_stamp > p.surface_max_age:
-            return contact
-        if p.fast_pretilt and self.adjusts_tilt:
-            m.tilt_reference = float(np.clip(m.surface.pitch, self._tilt_lo, self._tilt_hi))
-        # clearance now = measured at the frame minus the descent since, minus what the lift
-        # travels before a slower command takes hold (its lag, ~0.3 s, and one more frame)
-        clearance = m.surface.clearance - (m.surface_height - s.fork_height)
-        margin = p.fast_lower_speed * (now - m.surface_stamp)
-        return max(p.fast_lower_speed, contact) if clearance - margin > p.fast_slow_clearance else contact
-
-    def _rate_now(self, now: float) -> float:
-        """The tracking rate, counted as 0 once the newest estimate is older than allowed."""
-        m = self.mem
-        return m.rate_hz if now - m.rate_stamp <= self.params.max_frame_age else 0.0
 
     def _witness(self, info: StepInfo, now: float) -> ForkCommand | None:
         """Second witness of unloading: the tracker's height offset against the limit switch."""
@@ -544,25 +466,15 @@ class UnloadController:
         if withdrawn >= wd.done_distance:
             self._set_phase(info, Phase.DONE, now)
             return self._hold(info)
-        speed = self._withdraw_speed(now, withdrawn)
+        speed = p.withdraw_speed
+        if p.mode == "fast" and self.needs_tracking and wd.anchor is not None:
+            speed = fast.withdraw_speed(p, self.mem, now, withdrawn)
         reason = wd.check_state(now, s, speed)
         if reason is not None:
             return self._halt(info, f"withdrawal: {reason}")
         # P + feed-forward along the line: moving back by w raises the heel by w*tan(tilt0)
         lift = p.withdraw_kp * err + speed * math.tan(wd.tilt0)
         return self._command(info, lift, -speed)
-
-    def _withdraw_speed(self, now: float, withdrawn: float) -> float:
-        """The paper's constant speed; in fast mode faster past the first few centimetres
-        (where a drag would start), while the pallet is watched at camera rate."""
-        m, p = self.mem, self.params
-        if p.mode != "fast" or not self.needs_tracking or m.withdrawal.anchor is None:
-            return p.withdraw_speed
-        fresh = now - m.withdraw_ok_stamp <= p.max_frame_age
-        if withdrawn < p.fast_withdraw_slow_distance or not fresh:
-            return p.withdraw_speed
-        per_frame = p.fast_withdraw_per_frame * self._rate_now(now)
-        return max(p.withdraw_speed, min(per_frame, p.fast_withdraw_speed))
 
     # --- helpers ------------------------------------------------------------------------
     def _command(self, info: StepInfo, lift: float, drive: float) -> ForkCommand:
