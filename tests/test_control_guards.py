@@ -382,8 +382,10 @@ def test_a_pallet_following_the_fork_stops_the_truck_within_a_frame_of_the_thres
             on_step=_fault_at_withdrawal(ctl, lambda w: setattr(w, "stuck_to_fork", True)))
     assert r.phases[-1] is Phase.HALTED and "drag starting" in ctl.halt_reason, ctl.events
     assert stopped_after(r, halt_time(ctl))
-    # seen at the first frame past the threshold: at most one frame's travel (2 mm) beyond it
-    assert world.dragged <= ctl.params.withdraw_drag_halt + ctl.params.withdraw_speed * 0.02 + 1e-9
+    # the first withdrawal frame (one frame's travel, 2 mm, already dragged) sets the zero;
+    # seen at the first frame past the threshold after it: one more frame's travel at most
+    frame = ctl.params.withdraw_speed * 0.02
+    assert world.dragged <= ctl.params.withdraw_drag_halt + 2 * frame + 1e-9
 
 
 def test_withdrawal_time_is_bounded_without_a_camera():

@@ -15,8 +15,8 @@ down, so backing out goes up). What is watched, every truck state:
 And every camera frame, the pallet: it now rests on the surface, so its predicted pose is
 its last estimated pose before withdrawal, fixed in the world, seen from a chassis that
 moved by the odometry since (:meth:`WithdrawalMonitor.prior`). The tracker registers the
-frame around that prediction; the difference along x of o between estimate and prediction
-says who is wrong:
+frame around that prediction; the difference along x of o between estimate and prediction,
+counted from the first withdrawal estimate's, says who is wrong:
 
 - the pallet **closer** to the truck than predicted by more than ``withdraw_drag_halt``:
   it follows the fork (drag starting), or odometry over-reports;
@@ -63,6 +63,7 @@ class WithdrawalMonitor:
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
         self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
+        self._dx0: float | None = None  # x offset of the first withdrawal estimate from its prior
 
     def withdrawn(self, s: ForkState) -> float:
         """Odometry travel backwards since the start (m)."""
@@ -119,6 +120,16 @@ class WithdrawalMonitor:
         """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None."""
         p = self.params
         dx = float(est.T_o_pallet[0, 3] - prior_T_o_pallet[0, 3])
+        if self._dx0 is None:
+            # The first estimate around the resting prior sets the zero: registering around a
+            # world-fixed prior and around the fork-carried prediction (the anchor's path)
+            # differ by a few mm along x on a bare deck (measured: -2.8 mm in paper-truck-3).
+            # A first offset beyond twice the drag threshold is not believed as a zero.
+            if -2.0 * p.withdraw_drag_halt <= dx <= p.withdraw_odometry_disagreement:
+                self._dx0 = dx
+                return None
+        else:
+            dx -= self._dx0
         if dx < -p.withdraw_drag_halt:
             return (
                 f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it: it follows the fork "
