@@ -9,7 +9,7 @@ venv: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev]'
+	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev,live]'
 	touch $(STAMP)
 
 demo: venv

@@ -23,7 +23,7 @@ class CommandError(Exception):
 
 
 # optional packages -> the pip extra that installs them (pyproject.toml)
-_EXTRA_OF = {"mujoco": "sim", "tqdm": "sim", "matplotlib": "plots"}
+_EXTRA_OF = {"mujoco": "sim", "tqdm": "sim", "matplotlib": "plots", "zenoh": "live"}
 
 
 def _installed(module: str) -> bool:
@@ -179,6 +179,47 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def cmd_truck_sim(args) -> int:
+    _require("truck-sim", ["mujoco", "zenoh"])
+    from .deploy.errors import SetupError
+    from .deploy.truck_sim import TruckSimOptions, run_truck_sim
+
+    cfg = _load(args, with_overrides=False)
+    _check_scenarios(cfg, [args.scenario], args.overrides)
+    opts = TruckSimOptions(bind=args.bind, peer=args.peer, seed=args.seed, out=args.out,
+                           command_timeout_s=args.controller_timeout, rate_factor=args.rate_factor,
+                           zenoh_listen=args.zenoh_listen, depth_encoding=args.depth_encoding)
+    try:
+        return run_truck_sim(cfg, args.scenario, opts, overrides=args.overrides).exit_code
+    except SetupError as exc:
+        raise CommandError(f"truck-sim: {exc}") from exc
+
+
+def cmd_run(args) -> int:
+    if args.record is not None:
+        raise CommandError("--record is not implemented yet (recording a live run belongs to another issue)")
+    kind = args.camera.partition(":")[0]
+    if kind == "zenoh":
+        _require("run --camera zenoh", ["zenoh"])
+    from .deploy.errors import SetupError
+    from .deploy.on_truck import RunOptions, run_on_truck
+
+    cfg = _load(args)
+    opts = RunOptions(truck=args.truck, camera=args.camera, controller=args.controller, zenoh_connect=args.zenoh_connect,
+                      stamp=args.frame_stamp, rate_factor=args.rate_factor)
+    try:
+        return run_on_truck(cfg, opts)
+    except SetupError as exc:
+        raise CommandError(f"run: {exc}") from exc
+
+
+def _rate_factor(text: str) -> float:
+    v = float(text)
+    if not 0.0 < v <= 1.0:
+        raise argparse.ArgumentTypeError("must lie in (0, 1]")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="palletrack", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -207,6 +248,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/simulate"))
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("truck-sim", help="the simulated world as a truck on the UDP link, paced to the wall clock; "
+                       "depth camera over zenoh; results.json at the end")
+    _add_config_args(p)
+    p.add_argument("scenario")
+    p.add_argument("--bind", required=True, metavar="HOST:PORT", help="UDP address the truck listens on")
+    p.add_argument("--peer", default=None, metavar="HOST:PORT", help="take commands from, and send states to, only this address")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", type=Path, default=Path("out/truck-sim"))
+    p.add_argument("--controller-timeout", type=float, default=None, metavar="S",
+                   help="command watchdog timeout (default link.command_timeout_s, 0.2 s)")
+    p.add_argument("--rate-factor", type=_rate_factor, default=1.0, metavar="F",
+                   help="slow motion: simulated seconds per wall second (the controller needs the same)")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint to publish the camera on (default tcp/<bind host>:<link.zenoh_port>)")
+    p.add_argument("--depth-encoding", choices=["16UC1", "32FC1"], default="16UC1")
+    p.set_defaults(func=cmd_truck_sim)
+
+    p = sub.add_parser("run", help="the on-truck process: controller on the UDP link, live depth camera, tracking")
+    _add_config_args(p)
+    p.add_argument("--truck", required=True, metavar="HOST:PORT", help="the truck's UDP address")
+    p.add_argument("--camera", required=True, metavar="SOURCE", help="zenoh, zenoh:/TOPIC or azure-kinect")
+    p.add_argument("--controller", choices=["proposed", "none"], default="proposed")
+    p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint of the camera (default tcp/<truck host>:<link.zenoh_port>)")
+    p.add_argument("--frame-stamp", choices=["receive", "truck"], default="receive",
+                   help="receive: stamp frames on receipt; truck: the header's capture time is on the truck's "
+                   "clock (truck-sim), translated with the offset measured on the truck's states")
+    p.add_argument("--rate-factor", type=_rate_factor, default=1.0, metavar="F", help="as truck-sim's")
+    p.add_argument("--record", default=None, metavar="FILE", help="not implemented yet")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenarios", help="list the registered scenarios")
     _add_config_args(p)

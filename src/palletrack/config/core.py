@@ -23,6 +23,7 @@ __all__ = [
     "TrackerConfig",
     "ControllerConfig",
     "FastModeConfig",
+    "LinkConfig",
 ]
 
 
@@ -245,3 +246,15 @@ class ControllerConfig(ConfigModel):
     @property
     def tilt_settle(self) -> float:
         return math.radians(self.tilt_settle_deg)
+
+
+# --- deployment: the truck link and the live camera (palletrack.deploy, docs/deploy.md) ---
+class LinkConfig(ConfigModel):
+    """The two processes of a deployment: the truck's command watchdog and where the depth
+    camera is published (zenoh, rmw_zenoh's key layout)."""
+
+    command_timeout_s: float = Field(gt=0.0, le=5.0)  # truck: no valid command this long -> stop, hold tilt
+    zenoh_port: int = Field(ge=1, le=65535)  # camera's zenoh TCP port on the truck's host
+    domain_id: int = Field(ge=0, le=232)  # ROS domain id in the key expressions
+    image_topic: str = Field(pattern=r"^/[A-Za-z0-9_/]*[A-Za-z0-9_]$")
+    info_topic: str = Field(pattern=r"^/[A-Za-z0-9_/]*[A-Za-z0-9_]$")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pydantic import model_validator
 
 from .base import ConfigModel
-from .core import CameraConfig, ControllerConfig, PalletConfig, TrackerConfig, TruckConfig
+from .core import CameraConfig, ControllerConfig, LinkConfig, PalletConfig, TrackerConfig, TruckConfig
 from .errors import ConfigError
 from .sim import SimConfig, steps_per_period
 
@@ -25,6 +25,7 @@ class Config(ConfigModel):
     tracker: TrackerConfig
     controller: ControllerConfig
     sim: SimConfig
+    link: LinkConfig  # deployment (palletrack.deploy)
 
     @model_validator(mode="after")
     def _cross(self) -> "Config":

@@ -245,3 +245,10 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     mast_slope_error: 0.0       # true inner-mast slopes = truck.mast.slopes * (1 + this)
     pallet_offset_m: [0.0, 0.0] # pallet placed [dx further out along the tines, dy to the left]
     pallet_yaw_deg: 0.0         # and turned about z by this
+
+link:                           # deployment: truck link and live camera (palletrack.deploy, docs/deploy.md)
+  command_timeout_s: 0.2        # truck side: no valid command for this long -> stop lift and drive, hold tilt
+  zenoh_port: 7447              # the depth camera's zenoh TCP port on the truck (truck-sim listens, run connects)
+  domain_id: 0                  # ROS domain id in the rmw_zenoh key expressions
+  image_topic: /camera/depth/image_raw
+  info_topic: /camera/depth/camera_info
