@@ -32,6 +32,7 @@ import numpy as np
 
 from ..kinematics import CameraIntrinsics
 from ..tracking import Frame
+from .clock import lower_thread_priority
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, CdrError, decode_camera_info, decode_image, image_depth_m, topic_key
 
@@ -48,6 +49,7 @@ __all__ = [
 
 _F_TOL = 0.005  # relative tolerance on fx, fy
 _C_TOL_PX = 1.0  # on cx, cy
+DECODE_NICE = 5  # the thread that decodes and unprojects frames runs after the control loop
 
 
 class CameraMismatch(ValueError):
@@ -110,26 +112,37 @@ class Unprojector:
         return self.rays * depth_m[..., None]
 
 
-def _distort(x, y, model: str, d: tuple[float, ...]):
+def _coefficients(model: str, d: tuple[float, ...]) -> tuple[float, ...]:
     k = list(d) + [0.0] * (8 - len(d))
-    k1, k2, p1, p2, k3, k4, k5, k6 = k[:8]
     if model == "plumb_bob":
-        k4 = k5 = k6 = 0.0
+        k[5:8] = [0.0, 0.0, 0.0]
+    return tuple(k[:8])  # k1 k2 p1 p2 k3 k4 k5 k6
+
+
+def _radial_tangential(x, y, k):
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
     r2 = x * x + y * y
     radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return xd, yd
+    dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return radial, dx, dy
 
 
-def _undistort(xd, yd, model: str, d: tuple[float, ...], iterations: int = 50):
+def _distort(x, y, model: str, d: tuple[float, ...]):
+    """Normalized image coordinates through the lens model (OpenCV's equations)."""
+    radial, dx, dy = _radial_tangential(x, y, _coefficients(model, d))
+    return x * radial + dx, y * radial + dy
+
+
+def _undistort(xd, yd, model: str, d: tuple[float, ...], iterations: int = 100):
+    """The inverse of :func:`_distort`, by OpenCV's fixed point ``x = (xd - dx) / radial``."""
     if model not in ("plumb_bob", "rational_polynomial"):
         raise CameraMismatch(f"distortion model {model!r} not supported (plumb_bob or rational_polynomial)")
+    k = _coefficients(model, d)
     x, y = xd.copy(), yd.copy()
-    for _ in range(iterations):  # x <- x - (distort(x) - xd): converges for moderate distortion
-        ex, ey = _distort(x, y, model, d)
-        x -= ex - xd
-        y -= ey - yd
+    for _ in range(iterations):
+        radial, dx, dy = _radial_tangential(x, y, k)
+        x, y = (xd - dx) / radial, (yd - dy) / radial
     return x, y
 
 
@@ -214,6 +227,7 @@ class ZenohDepthSource:
         self._lock = threading.Lock()
         self._newest: Frame | None = None
         self._counts = _Counts()
+        self._reniced = False
         self._session = session
         self._subs = [
             session.declare_subscriber(self.info_key, self._on_info),
@@ -242,6 +256,9 @@ class ZenohDepthSource:
 
     def _on_image(self, sample) -> None:
         rx = self.clock()
+        if not self._reniced:  # zenoh's callback thread decodes and unprojects: after the control loop
+            lower_thread_priority(DECODE_NICE)
+            self._reniced = True
         c = self._counts
         c.received += 1
         unproject = self._unproject

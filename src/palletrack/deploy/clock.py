@@ -9,9 +9,24 @@ counted on this clock, so slow motion stretches them all alike.
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
 import time
 
-__all__ = ["ScaledClock"]
+__all__ = ["ScaledClock", "lower_thread_priority"]
+
+
+def lower_thread_priority(nice: int, thread: threading.Thread | None = None) -> None:
+    """Give one thread (default: the calling one) a higher nice value (a lower priority)
+    than the process's control loop, so that on busy CPUs the 50 Hz loop runs first. Linux
+    keeps a nice value per thread, and threads it starts inherit it (small_gicp's OpenMP
+    workers, say). Raising a nice value needs no privilege; elsewhere this does nothing."""
+    tid = threading.get_native_id() if thread is None else thread.native_id
+    if tid is None or not hasattr(os, "setpriority") or not sys.platform.startswith("linux"):
+        return
+    current = os.getpriority(os.PRIO_PROCESS, tid)
+    os.setpriority(os.PRIO_PROCESS, tid, max(current, min(19, nice)))
 
 
 class ScaledClock:

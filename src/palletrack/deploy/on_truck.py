@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -33,7 +34,7 @@ from ..kinematics import make_camera, make_kinematics
 from ..link import TruckLink, TruckStatus, parse_address, to_fork_state
 from ..tracking import make_tracker
 from .camera import CameraMismatch, ClockOffset, DepthSource, parse_camera_spec
-from .clock import ScaledClock
+from .clock import ScaledClock, lower_thread_priority
 from .errors import SetupError
 
 __all__ = ["RunOptions", "run_on_truck", "EXIT_DONE", "EXIT_HALTED", "EXIT_STARTUP"]
@@ -41,6 +42,7 @@ __all__ = ["RunOptions", "run_on_truck", "EXIT_DONE", "EXIT_HALTED", "EXIT_START
 EXIT_DONE, EXIT_HALTED, EXIT_STARTUP = 0, 1, 2
 PERIOD_S = 0.02  # 50 Hz, the link's rate
 _STOPS_AT_EXIT = 5  # stop commands sent before exiting (100 ms at 50 Hz)
+TRACKING_NICE = 5  # the tracking thread's nice value: the 50 Hz loop first
 
 
 @dataclass
@@ -119,6 +121,9 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
                 return _stop_and_exit(link, clock, ForkCommand.hold(tilt, Phase.IDLE), signals.received, log)
             tracker = make_tracker(cfg)
             runner = ThreadedRunner(tracker, clock=clock.now)
+            for th in threading.enumerate():  # the tracking worker (and its OpenMP threads) after the loop
+                if th.name == "palletrack-tracking":
+                    lower_thread_priority(TRACKING_NICE, th)
             ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=make_kinematics(cfg), runner=runner)
             return _control(ctl, link, source, offset, clock, opts, signals, log)
     except SetupError as exc:

@@ -18,13 +18,16 @@ the link is lost, or at the scenario's time limit; then ``results.json`` is writ
 simulator's ground truth with the keys of ``palletrack simulate`` (the estimate columns are
 empty: the estimates live in the controller's process), plus what happened on the link.
 
-It cannot run faster than the machine allows: a tick that starts more than ``max_lag_s``
-late halts the episode ("cannot keep up") and the command exits with status 3.
+It cannot run faster than the machine allows: once the controller has armed the truck, a
+tick that starts more than ``max_lag_s`` (0.5 s) late halts the episode ("cannot keep up")
+and the command exits with status 3; before that, nothing moves and a late tick only
+restarts the clock. Every tick's lateness is in ``results.json``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -38,13 +41,14 @@ from ..config import Config, ConfigError, config_to_yaml
 from ..control import ForkCommand, Phase
 from ..link import CommandLink, parse_address
 from ..link.convert import to_control_phase
-from .clock import ScaledClock
+from .clock import ScaledClock, lower_thread_priority
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, Stamp, depth_image, encode_camera_info, encode_image, topic_key
 
 __all__ = ["TruckSimOptions", "TruckSimResult", "LinkedTruck", "CameraPublisher", "run_truck_sim", "EXIT_BEHIND"]
 
 EXIT_BEHIND = 3  # the simulation could not keep up with the wall clock
+CAMERA_NICE = 10  # the render thread's nice value, above the loop's
 
 
 @dataclass
@@ -59,7 +63,7 @@ class TruckSimOptions:
     depth_encoding: str = "16UC1"
     connect_timeout_s: float = 60.0  # no controller's command within this long: give up
     link_lost_s: float = 2.0  # armed once, then no valid command this long: the episode ends
-    max_lag_s: float = 0.25
+    max_lag_s: float = 0.5  # a tick later than this once armed: the episode halts (the controller's stale timeout)
     settle_s: float = 1.0  # after DONE/HALTED, physics holding still (measured, not paced)
 
 
@@ -115,6 +119,7 @@ class CameraPublisher:
             raise RuntimeError("the depth camera could not start") from self._error
 
     def _work(self, make: Callable) -> None:
+        lower_thread_priority(CAMERA_NICE)  # the 50 Hz loop goes first when the CPUs are busy
         try:
             cam = make()  # a GL context belongs to the thread that made it
         except BaseException as exc:
@@ -176,6 +181,10 @@ class _Trip:
     tripped_at: float  # last command + timeout
     hold_applied_at: float  # start of the first tick that applied the hold
     sim_t: float
+    fork_height_at_hold: float  # true (m)
+    chassis_x_at_hold: float
+    fork_height_after_s: float = float("nan")  # true, one second (sim) later: the lift's lag
+    chassis_x_after_s: float = float("nan")
 
 
 @dataclass
@@ -185,6 +194,7 @@ class LinkStats:
     first_command_at: float | None = None
     armed_at: float | None = None
     states_sent: int = 0
+    slips: int = 0  # ticks late by more than max_lag_s before the truck was armed (clock restarted)
 
 
 class LinkedTruck:
@@ -216,6 +226,10 @@ class LinkedTruck:
 
     def step(self, t: float, state, frame) -> ForkCommand:
         clock, link, opts = self.clock, self.link, self.opts
+        for trip in self.stats.trips:
+            if math.isnan(trip.fork_height_after_s) and t >= trip.sim_t + 1.0:
+                trip.fork_height_after_s = self.env.physics.fork_height()
+                trip.chassis_x_after_s = self.env.physics.chassis_x()
         if self.t0 is None:
             self.t0 = clock.now() - t
             self._event(t, f"paced to the clock from here (rate factor {clock.rate_factor:g})")
@@ -223,6 +237,11 @@ class LinkedTruck:
         clock.sleep_until(target)
         now = clock.now()
         lag = now - target
+        if lag > opts.max_lag_s and self.stats.armed_at is None:
+            # nothing moves before the controller has armed the truck: start the clock again
+            self.t0 += lag
+            self.stats.slips += 1
+            lag = 0.0
         self.stats.lags_s.append(lag)
         if lag > opts.max_lag_s and not self.behind:
             self.behind = True
@@ -245,7 +264,8 @@ class LinkedTruck:
         tripped_now = wd.tripped_at is not None and not wd.armed
         if tripped_now and not self._holding_for_watchdog:
             self._holding_for_watchdog = True
-            self.stats.trips.append(_Trip(wd.last_valid, wd.tripped_at, now, t))
+            ph = self.env.physics
+            self.stats.trips.append(_Trip(wd.last_valid, wd.tripped_at, now, t, ph.fork_height(), ph.chassis_x()))
             self._event(t, f"watchdog tripped: {wd.reason(now)}; lift and drive stopped, tilt held")
         elif not tripped_now and self._holding_for_watchdog:
             self._holding_for_watchdog = False
@@ -365,6 +385,7 @@ def _link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher,
         "tick_lag_ms": {"median": _pct(lags, 50), "p99": _pct(lags, 99), "max": _pct(lags, 100)},
         "max_lag_s": opts.max_lag_s,
         "kept_up": not truck.behind,
+        "slips_before_armed": truck.stats.slips,
         "paced_sim_s": round(span_sim, 3),
         "states_sent": truck.stats.states_sent,
         "commands_accepted": link.receiver.accepted,
@@ -373,7 +394,8 @@ def _link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher,
         "first_command_at_s": truck.stats.first_command_at,
         "armed_at_s": truck.stats.armed_at,
         "watchdog_timeout_s": link.watchdog.timeout_s,
-        "watchdog_trips": [vars(tr) for tr in truck.stats.trips],
+        "watchdog_trips": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in vars(tr).items()}
+                           for tr in truck.stats.trips],
         "end_reason": truck.reason,
         "camera": {
             "published": camera.published,
