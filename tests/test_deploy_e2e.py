@@ -181,18 +181,22 @@ def test_sigkill_mid_descent_trips_the_truck_watchdog(launch):
     pair = launch("paper-sim-1")
     pair.run.wait_for(r"\blowering\b", 120)
     time.sleep(1.5)
+    assert pair.run.p.poll() is None, pair.run.log()  # still lowering
     t_kill = time.monotonic()  # CLOCK_MONOTONIC: the truck-sim's clock at rate factor 1
     pair.run.p.send_signal(signal.SIGKILL)
     assert pair.truck.wait(60) == 0, pair.truck.log()
     res = pair.results()
     trips = res["truck_sim"]["watchdog_trips"]
-    assert len(trips) == 1, trips
+    assert len(trips) == 1, pair.truck.log()
     trip = trips[0]
-    assert trip["last_command_at"] <= t_kill + 0.005
+    # commands are stamped when the truck's loop reads them, at most one tick (20 ms) late
+    assert trip["last_command_at"] <= t_kill + 0.025, (trip, t_kill)
     # lift and drive commanded to zero (tilt held) from this tick on
-    assert trip["hold_applied_at"] - t_kill <= 0.25, trip
-    assert trip["fork_height_after_s"] - trip["fork_height_at_hold"] > -0.02  # the lift's lag, no more
-    assert res["outcome"] == "halted" and "link lost" in res["halt_reason"]
+    assert trip["hold_applied_at"] - t_kill <= 0.25, (trip, t_kill)
+    # the lift's lag (0.05 m/s for its 0.3 s time constant: 15 mm), no more; the chassis stands
+    assert trip["fork_height_after_s"] - trip["fork_height_at_hold"] > -0.02, pair.truck.log()
+    assert abs(trip["chassis_x_after_s"] - trip["chassis_x_at_hold"]) < 1e-3
+    assert res["outcome"] == "halted" and "link lost" in res["halt_reason"], pair.run.log() + pair.truck.log()
     assert res["drag_mm"] == 0.0 and res["episode"]["truck_travel_m"] == 0.0
     print(trip, t_kill)
 

@@ -183,8 +183,14 @@ class _Trip:
     sim_t: float
     fork_height_at_hold: float  # true (m)
     chassis_x_at_hold: float
-    fork_height_after_s: float = float("nan")  # true, one second (sim) later: the lift's lag
+    fork_height_after_s: float = float("nan")  # true, one second (sim) later (or at the end): the lift's lag
     chassis_x_after_s: float = float("nan")
+
+    def settle(self, log_ep) -> None:
+        """Fill in where the fork and chassis were one second after the hold, from the log."""
+        i = min(int(np.searchsorted(log_ep.t, self.sim_t + 1.0)), len(log_ep.t) - 1)
+        self.fork_height_after_s = float(log_ep.truth["fork_height"][i])
+        self.chassis_x_after_s = float(log_ep.truth["chassis_x"][i])
 
 
 @dataclass
@@ -226,10 +232,6 @@ class LinkedTruck:
 
     def step(self, t: float, state, frame) -> ForkCommand:
         clock, link, opts = self.clock, self.link, self.opts
-        for trip in self.stats.trips:
-            if math.isnan(trip.fork_height_after_s) and t >= trip.sim_t + 1.0:
-                trip.fork_height_after_s = self.env.physics.fork_height()
-                trip.chassis_x_after_s = self.env.physics.chassis_x()
         if self.t0 is None:
             self.t0 = clock.now() - t
             self._event(t, f"paced to the clock from here (rate factor {clock.rate_factor:g})")
@@ -377,6 +379,8 @@ def _pct(values: list[float], q: float) -> float | None:
 def _link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher, clock: ScaledClock, log_ep,
                  opts: TruckSimOptions) -> dict:
     lags = truck.stats.lags_s
+    for trip in truck.stats.trips:
+        trip.settle(log_ep)
     paced = log_ep.t[: len(lags)]
     span_sim = float(paced[-1] - paced[0]) if len(lags) > 1 else 0.0
     return {
