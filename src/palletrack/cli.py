@@ -283,12 +283,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the registered scenarios")
     _add_config_args(p)
     p.set_defaults(func=cmd_scenarios)
+
+    from .sweep.cli import add_sweep_parsers  # argparse only: --help stays instant
+
+    add_sweep_parsers(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     # OpenMP threads (small_gicp) that spin while waiting steal the core the simulator and
-    # the other tracker thread need; measured in bench/tracker.py (README, "Tracker").
+    # the other tracker thread need; measured in bench/tracker.py (docs/benchmarks.md).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .config import ConfigError
 
