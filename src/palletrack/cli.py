@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import sys
 from pathlib import Path
@@ -186,6 +187,13 @@ def cmd_truck_sim(args) -> int:
 
     cfg = _load(args, with_overrides=False)
     _check_scenarios(cfg, [args.scenario], args.overrides)
+    if args.check_speed is not None:
+        from .deploy.truck_sim import measure_speed
+
+        print(json.dumps(measure_speed(cfg, args.scenario, args.check_speed, args.overrides, args.seed)))
+        return 0
+    if args.bind is None:
+        raise CommandError("truck-sim: --bind HOST:PORT is required (or --check-speed)")
     opts = TruckSimOptions(bind=args.bind, peer=args.peer, seed=args.seed, out=args.out,
                            command_timeout_s=args.controller_timeout, rate_factor=args.rate_factor,
                            zenoh_listen=args.zenoh_listen, depth_encoding=args.depth_encoding)
@@ -253,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "depth camera over zenoh; results.json at the end")
     _add_config_args(p)
     p.add_argument("scenario")
-    p.add_argument("--bind", required=True, metavar="HOST:PORT", help="UDP address the truck listens on")
+    p.add_argument("--bind", default=None, metavar="HOST:PORT", help="UDP address the truck listens on")
     p.add_argument("--peer", default=None, metavar="HOST:PORT", help="take commands from, and send states to, only this address")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("out/truck-sim"))
@@ -264,6 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to publish the camera on (default tcp/<bind host>:<link.zenoh_port>)")
     p.add_argument("--depth-encoding", choices=["16UC1", "32FC1"], default="16UC1")
+    p.add_argument("--check-speed", type=float, default=None, metavar="SIM_S",
+                   help="only measure: physics real-time factor and camera frame time on this machine (JSON), then exit")
     p.set_defaults(func=cmd_truck_sim)
 
     p = sub.add_parser("run", help="the on-truck process: controller on the UDP link, live depth camera, tracking")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -45,7 +46,8 @@ from .clock import ScaledClock, lower_thread_priority
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, Stamp, depth_image, encode_camera_info, encode_image, topic_key
 
-__all__ = ["TruckSimOptions", "TruckSimResult", "LinkedTruck", "CameraPublisher", "run_truck_sim", "EXIT_BEHIND"]
+__all__ = ["TruckSimOptions", "TruckSimResult", "LinkedTruck", "CameraPublisher", "run_truck_sim", "measure_speed",
+           "EXIT_BEHIND"]
 
 EXIT_BEHIND = 3  # the simulation could not keep up with the wall clock
 CAMERA_NICE = 10  # the render thread's nice value, above the loop's
@@ -408,4 +410,62 @@ def _link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher,
                            "max": _pct(camera.latency_s, 100)},
             "encoding": opts.depth_encoding,
         },
+    }
+
+
+def measure_speed(cfg: Config, scenario: str, seconds: float = 3.0, overrides=(), seed: int | None = None) -> dict:
+    """How fast this machine runs ``scenario``: physics alone while lowering (``seconds`` of
+    simulated time, unpaced) and the depth camera's frame time (in a thread, as truck-sim runs
+    it). Real time needs a physics real-time factor above 1 and the camera's share of a core
+    (frame time x camera rate) below 1."""
+    from ..sim import DepthCamera, UnloadEnv
+
+    env = UnloadEnv(cfg, scenario, overrides=overrides, seed=seed, camera=False)
+    try:
+        env.reset()
+        cmd = ForkCommand(lift_velocity=-env.cfg.controller.lower_speed_m_s, tilt_reference=env.physics.tilt(),
+                          drive_velocity=0.0, phase=Phase.LOWERING)
+        n = max(1, int(round(seconds / env.control_period)))
+        steps = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            env.step(cmd)
+            steps.append(time.perf_counter() - t0)
+        c = env.cfg.sim.camera
+        frames: list[float] = []
+        backend: list[str] = []
+
+        def render() -> None:  # in a thread of its own, like CameraPublisher
+            lower_thread_priority(CAMERA_NICE)
+            cam = DepthCamera(env.physics.model, env.physics.data, env.intrinsics, backend=c.backend,
+                              noise_sigma_m=c.noise_sigma_m, noise_sigma_fraction=c.noise_sigma_fraction,
+                              invalid_fraction=c.invalid_fraction, raycast_threads=c.raycast_threads)
+            backend.append(cam.backend)
+            rng = np.random.default_rng(0)
+            try:
+                for _ in range(6):
+                    t0 = time.perf_counter()
+                    cam.cloud(rng)
+                    frames.append(time.perf_counter() - t0)
+            finally:
+                cam.close()
+
+        th = threading.Thread(target=render)
+        th.start()
+        th.join()
+    finally:
+        env.close()
+    physics_rtf = n * env.control_period / sum(steps)
+    frame_s = float(np.median(frames[1:]))  # the first frame warms the renderer up
+    share = frame_s * env.cfg.camera.rate_hz
+    return {
+        "scenario": scenario,
+        "physics_rtf": round(physics_rtf, 2),
+        "physics_step_ms": {"median": _pct(steps, 50), "p99": _pct(steps, 99), "max": _pct(steps, 100)},
+        "camera_backend": backend[0],
+        "camera_frame_ms": round(frame_s * 1000.0, 1),
+        "camera_rate_hz": env.cfg.camera.rate_hz,
+        "camera_core_share": round(share, 2),
+        "real_time_likely": physics_rtf > 1.25 and share < 0.8,
+        "load_1min": round(os.getloadavg()[0], 2),
     }
