@@ -10,9 +10,11 @@ counted on this clock, so slow motion stretches them all alike.
 from __future__ import annotations
 
 import os
+import select
 import sys
 import threading
 import time
+from typing import Callable
 
 __all__ = ["ScaledClock", "lower_thread_priority"]
 
@@ -50,8 +52,17 @@ class ScaledClock:
         """How long ``seconds`` on this clock take on the wall clock."""
         return seconds / self.rate_factor
 
-    def sleep_until(self, t: float) -> None:
-        """Sleep until ``now() >= t`` (returns at once if it already is)."""
-        dt = t - self.now()
-        if dt > 0:
-            time.sleep(self.wall(dt))
+    def sleep_until(self, t: float, fileno: int | None = None, on_readable: Callable[[], None] | None = None) -> None:
+        """Sleep until ``now() >= t`` (returns at once if it already is). With ``fileno``,
+        call ``on_readable()`` whenever it becomes readable meanwhile: a socket read as
+        datagrams arrive gets them stamped on arrival, not at the next tick."""
+        while True:
+            dt = t - self.now()
+            if dt <= 0:
+                return
+            if fileno is None:
+                time.sleep(self.wall(dt))
+                return
+            ready, _, _ = select.select([fileno], [], [], self.wall(dt))
+            if ready:
+                on_readable()

@@ -147,10 +147,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--delay-ms", type=float, default=0.0)
     p.add_argument("--jitter-ms", type=float, default=0.0)
     p.add_argument("--kill-after-lowering-s", type=float, default=None, help="SIGKILL run this long after it starts lowering")
+    p.add_argument("--outage-after-lowering-s", type=float, default=None,
+                   help="through a proxy: forward nothing for --outage-s, this long after run starts lowering")
+    p.add_argument("--outage-s", type=float, default=1.0)
     a = p.parse_args(argv)
     faults = None
     if a.drop is not None:
         faults = Faults(a.drop, a.duplicate, a.reorder, a.delay_ms / 1000.0, a.jitter_ms / 1000.0)
+    elif a.outage_after_lowering_s is not None:
+        faults = Faults()
     pair = start_pair(a.scenario, a.out, a.truck_arg, a.run_arg, faults)
     try:
         t_kill = None
@@ -159,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(a.kill_after_lowering_s)
             t_kill = time.monotonic()
             pair.run.p.kill()
+        if a.outage_after_lowering_s is not None:
+            pair.run.wait_for(r"\blowering\b", 120)
+            time.sleep(a.outage_after_lowering_s)
+            pair.proxy.outage(a.outage_s)
         rc_run = pair.run.wait(1200)
         rc_truck = pair.truck.wait(120)
         summary = None if t_kill is not None else pair.run_summary()

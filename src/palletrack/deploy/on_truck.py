@@ -189,6 +189,7 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
     rate_checked = False
     next_t = t_start = clock.now()
     last_start = None
+    pending: list = []  # states read (and stamped) while waiting for the next tick
     cmd = None
     while True:
         start = clock.now()
@@ -196,7 +197,8 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
             periods.append(start - last_start)
         last_start = start
         newest = None
-        for msg, rx in link.poll():
+        arrived, pending[:] = pending + link.poll(), []
+        for msg, rx in arrived:
             offset.add(msg.sender_ns * 1e-9, rx)
             newest = (msg, rx)
             first_pair = first_pair or (msg.sender_ns * 1e-9, rx)
@@ -236,7 +238,7 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
         next_t += PERIOD_S
         if next_t < clock.now():  # overran: no burst of catch-up steps
             next_t = clock.now()
-        clock.sleep_until(next_t)
+        clock.sleep_until(next_t, link.fileno(), lambda: pending.extend(link.poll()))
     _linger(link, clock, cmd, opts.linger_s)
     summary = {
         "outcome": cmd.phase.value,

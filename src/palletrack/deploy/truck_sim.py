@@ -238,7 +238,7 @@ class LinkedTruck:
             self.t0 = clock.now() - t
             self._event(t, f"paced to the clock from here (rate factor {clock.rate_factor:g})")
         target = self.t0 + t
-        clock.sleep_until(target)
+        clock.sleep_until(target, link.fileno(), link.poll)  # commands stamped as they arrive
         now = clock.now()
         lag = now - target
         if lag > opts.max_lag_s and self.stats.armed_at is None:
