@@ -32,7 +32,6 @@ import numpy as np
 
 from ..kinematics import CameraIntrinsics
 from ..tracking import Frame
-from .clock import lower_thread_priority
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, CdrError, decode_camera_info, decode_image, image_depth_m, topic_key
 
@@ -49,7 +48,6 @@ __all__ = [
 
 _F_TOL = 0.005  # relative tolerance on fx, fy
 _C_TOL_PX = 1.0  # on cx, cy
-DECODE_NICE = 5  # the thread that decodes and unprojects frames runs after the control loop
 
 
 class CameraMismatch(ValueError):
@@ -227,7 +225,6 @@ class ZenohDepthSource:
         self._lock = threading.Lock()
         self._newest: Frame | None = None
         self._counts = _Counts()
-        self._reniced = False
         self._session = session
         self._subs = [
             session.declare_subscriber(self.info_key, self._on_info),
@@ -256,9 +253,6 @@ class ZenohDepthSource:
 
     def _on_image(self, sample) -> None:
         rx = self.clock()
-        if not self._reniced:  # zenoh's callback thread decodes and unprojects: after the control loop
-            lower_thread_priority(DECODE_NICE)
-            self._reniced = True
         c = self._counts
         c.received += 1
         unproject = self._unproject

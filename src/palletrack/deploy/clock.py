@@ -16,19 +16,25 @@ import threading
 import time
 from typing import Callable
 
-__all__ = ["ScaledClock", "lower_thread_priority"]
+__all__ = ["ScaledClock", "raise_loop_priority", "LOOP_NICE"]
 
 
-def lower_thread_priority(nice: int, thread: threading.Thread | None = None) -> None:
-    """Give one thread (default: the calling one) a higher nice value (a lower priority)
-    than the process's control loop, so that on busy CPUs the 50 Hz loop runs first. Linux
-    keeps a nice value per thread, and threads it starts inherit it (small_gicp's OpenMP
-    workers, say). Raising a nice value needs no privilege; elsewhere this does nothing."""
-    tid = threading.get_native_id() if thread is None else thread.native_id
-    if tid is None or not hasattr(os, "setpriority") or not sys.platform.startswith("linux"):
-        return
-    current = os.getpriority(os.PRIO_PROCESS, tid)
-    os.setpriority(os.PRIO_PROCESS, tid, max(current, min(19, nice)))
+#: nice value of the 50 Hz loops' threads: they need little CPU but need it on time
+LOOP_NICE = -10
+
+
+def raise_loop_priority(nice: int = LOOP_NICE) -> bool:
+    """Run the calling thread (a 50 Hz loop) at nice value ``nice`` (< 0: before the
+    machine's other work); threads it starts afterwards inherit it, so call it after the
+    worker threads exist. Linux keeps a nice value per thread. Needs the privilege to lower
+    a nice value (root, or CAP_SYS_NICE); returns whether it was granted."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except PermissionError:
+        return False
+    return True
 
 
 class ScaledClock:

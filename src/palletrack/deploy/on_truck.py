@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import signal
 import sys
-import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -34,7 +33,7 @@ from ..kinematics import make_camera, make_kinematics
 from ..link import TruckLink, TruckStatus, parse_address, to_fork_state
 from ..tracking import make_tracker
 from .camera import CameraMismatch, ClockOffset, DepthSource, parse_camera_spec
-from .clock import ScaledClock, lower_thread_priority
+from .clock import LOOP_NICE, ScaledClock, raise_loop_priority
 from .errors import SetupError
 
 __all__ = ["RunOptions", "run_on_truck", "EXIT_DONE", "EXIT_HALTED", "EXIT_STARTUP"]
@@ -42,7 +41,6 @@ __all__ = ["RunOptions", "run_on_truck", "EXIT_DONE", "EXIT_HALTED", "EXIT_START
 EXIT_DONE, EXIT_HALTED, EXIT_STARTUP = 0, 1, 2
 PERIOD_S = 0.02  # 50 Hz, the link's rate
 _STOPS_AT_EXIT = 5  # stop commands sent before exiting (100 ms at 50 Hz)
-TRACKING_NICE = 5  # the tracking thread's nice value: the 50 Hz loop first
 
 
 @dataclass
@@ -121,9 +119,6 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
                 return _stop_and_exit(link, clock, ForkCommand.hold(tilt, Phase.IDLE), signals.received, log)
             tracker = make_tracker(cfg)
             runner = ThreadedRunner(tracker, clock=clock.now)
-            for th in threading.enumerate():  # the tracking worker (and its OpenMP threads) after the loop
-                if th.name == "palletrack-tracking":
-                    lower_thread_priority(TRACKING_NICE, th)
             ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=make_kinematics(cfg), runner=runner)
             return _control(ctl, link, source, offset, clock, opts, signals, log)
     except SetupError as exc:
@@ -183,6 +178,9 @@ def _arm(link: TruckLink, source: DepthSource, offset: ClockOffset, clock: Scale
 
 def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clock: ScaledClock,
              opts: RunOptions, signals: _Signals, log) -> int:
+    # the workers (tracking, zenoh's decoding) exist by now and keep the normal priority
+    if not raise_loop_priority():
+        log(f"could not raise the control loop's priority (nice {LOOP_NICE}): it runs at normal priority")
     periods, compute = [], []
     n_events = 0
     first_pair = None  # (sender, receive) of the first state, to check the clocks' rates agree

@@ -42,7 +42,7 @@ from ..config import Config, ConfigError, config_to_yaml
 from ..control import ForkCommand, Phase
 from ..link import CommandLink, parse_address
 from ..link.convert import to_control_phase
-from .clock import ScaledClock, lower_thread_priority
+from .clock import LOOP_NICE, ScaledClock, raise_loop_priority
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, Stamp, depth_image, encode_camera_info, encode_image, topic_key
 
@@ -50,7 +50,6 @@ __all__ = ["TruckSimOptions", "TruckSimResult", "LinkedTruck", "CameraPublisher"
            "EXIT_BEHIND"]
 
 EXIT_BEHIND = 3  # the simulation could not keep up with the wall clock
-CAMERA_NICE = 10  # the render thread's nice value, above the loop's
 
 
 @dataclass
@@ -121,7 +120,6 @@ class CameraPublisher:
             raise RuntimeError("the depth camera could not start") from self._error
 
     def _work(self, make: Callable) -> None:
-        lower_thread_priority(CAMERA_NICE)  # the 50 Hz loop goes first when the CPUs are busy
         try:
             cam = make()  # a GL context belongs to the thread that made it
         except BaseException as exc:
@@ -235,8 +233,10 @@ class LinkedTruck:
     def step(self, t: float, state, frame) -> ForkCommand:
         clock, link, opts = self.clock, self.link, self.opts
         if self.t0 is None:
+            # the render thread exists by now and keeps the normal priority
+            prio = "raised" if raise_loop_priority() else f"normal (nice {LOOP_NICE} not permitted)"
             self.t0 = clock.now() - t
-            self._event(t, f"paced to the clock from here (rate factor {clock.rate_factor:g})")
+            self._event(t, f"paced to the clock from here (rate factor {clock.rate_factor:g}, loop priority {prio})")
         target = self.t0 + t
         clock.sleep_until(target, link.fileno(), link.poll)  # commands stamped as they arrive
         now = clock.now()
@@ -436,7 +436,6 @@ def measure_speed(cfg: Config, scenario: str, seconds: float = 3.0, overrides=()
         backend: list[str] = []
 
         def render() -> None:  # in a thread of its own, like CameraPublisher
-            lower_thread_priority(CAMERA_NICE)
             cam = DepthCamera(env.physics.model, env.physics.data, env.intrinsics, backend=c.backend,
                               noise_sigma_m=c.noise_sigma_m, noise_sigma_fraction=c.noise_sigma_fraction,
                               invalid_fraction=c.invalid_fraction, raycast_threads=c.raycast_threads)
