@@ -3,7 +3,7 @@ processes, the UDP link between them (directly or through the fault-injecting pr
 depth camera over zenoh.
 
 CI (``make test``) runs: paper-sim-1 completing, ``run`` killed with SIGKILL mid-descent,
-a 1 s link outage, and paper-sim-1 through a lossy proxy. The other scenarios
+``run`` stopped with SIGTERM, a 1 s link outage, and paper-sim-1 through a lossy proxy. The other scenarios
 (paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control) are
 ``slow`` and run only with ``PALLETRACK_E2E_ALL=1`` (about 2 minutes more here).
 """
@@ -99,6 +99,22 @@ def test_sigkill_mid_descent_trips_the_truck_watchdog(launch):
 
 
 @pytest.mark.slow
+def test_sigterm_sends_stop_commands_before_exiting(launch):
+    pair = launch("paper-sim-1")
+    pair.run.wait_for(r"\blowering\b", 120)
+    time.sleep(1.0)
+    pair.run.p.send_signal(signal.SIGTERM)
+    assert pair.run.wait(30) == 128 + signal.SIGTERM, pair.logs()
+    assert pair.run_summary()["reason"] == "SIGTERM received"
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    # the truck heard the halt over the link: it stopped on the stop commands, not on its watchdog
+    assert res["outcome"] == "halted" and "the controller halted" in res["halt_reason"], pair.logs()
+    assert res["truck_sim"]["watchdog_trips"] == []
+    assert res["drag_mm"] == 0.0
+
+
+@pytest.mark.slow
 def test_link_outage_stops_both_sides(launch):
     pair = launch("paper-sim-1", faults=Faults())
     pair.run.wait_for(r"\blowering\b", 120)
@@ -144,10 +160,11 @@ def test_table_ii_conditions_complete_over_the_link(launch, scenario):
 @pytest.mark.slow
 @needs_all
 def test_paper_sim_3_completes_in_slow_motion(launch):
-    # the cabbage cage's 36 free bodies: physics alone ran at 0.8x real time here (load 7)
-    pair = launch("paper-sim-3", truck_args=["--rate-factor", "0.5"], run_args=["--rate-factor", "0.5"])
-    res = _assert_completed(pair, run_timeout=400)
-    assert res["truck_sim"]["rate_factor"] == 0.5
+    # the cabbage cage's 36 free bodies: physics alone ran at 0.8-1.07x real time here (load 7-1);
+    # at 0.5 the truck-sim fell behind at load 8
+    pair = launch("paper-sim-3", truck_args=["--rate-factor", "0.3"], run_args=["--rate-factor", "0.3"])
+    res = _assert_completed(pair, run_timeout=600)
+    assert res["truck_sim"]["rate_factor"] == 0.3
 
 
 @pytest.mark.slow
