@@ -195,20 +195,20 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
             periods.append(start - last_start)
         last_start = start
         newest = None
-        arrived, pending[:] = pending + link.poll(), []
-        for msg, rx in arrived:
-            offset.add(msg.sender_ns * 1e-9, rx)
-            newest = (msg, rx)
-            first_pair = first_pair or (msg.sender_ns * 1e-9, rx)
         halt_reason = None
         if signals.received is not None:
             halt_reason = f"{signal.Signals(signals.received).name} received"
+        arrived, pending[:] = pending + link.poll(), []
+        for msg, rx in arrived:  # the controller steps on the newest; every one is checked for faults
+            offset.add(msg.sender_ns * 1e-9, rx)
+            newest = (msg, rx)
+            first_pair = first_pair or (msg.sender_ns * 1e-9, rx)
+            if msg.status and halt_reason is None:
+                halt_reason = f"truck reports {_status_text(msg.status)}"
         state = None
         if newest is not None:
             msg, rx = newest
-            if msg.status:
-                halt_reason = halt_reason or f"truck reports {_status_text(msg.status)}"
-            else:
+            if not msg.status:
                 state = to_fork_state(msg, rx)
             if not rate_checked and rx - first_pair[1] > 2.0:
                 rate_checked = True

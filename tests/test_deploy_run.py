@@ -1,0 +1,128 @@
+"""``palletrack run`` against a scripted fake truck (a CommandLink in a thread) and a
+synthetic zenoh camera: start-up, fault bits, a mismatched camera, no truck. No MuJoCo."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+
+from palletrack.config import load_config  # noqa: E402
+from palletrack.deploy import ros_msgs as rm  # noqa: E402
+from palletrack.deploy.on_truck import EXIT_HALTED, EXIT_STARTUP, RunOptions, run_on_truck  # noqa: E402
+from palletrack.deploy.zenoh_io import open_session  # noqa: E402
+from palletrack.kinematics import ForkState, make_camera  # noqa: E402
+from palletrack.link import CommandLink, LinkPhase, TruckStatus  # noqa: E402
+
+
+def _port(kind) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FakeTruck:
+    """States at 50 Hz from a CommandLink; ``fault`` is OR-ed into the status once set. Records
+    every command it accepted; publishes a flat depth image with ``fx_scale`` x the config's fx
+    in its CameraInfo at 5 Hz."""
+
+    def __init__(self, cfg, fx_scale: float = 1.0):
+        self.cfg = cfg
+        self.udp = _port(socket.SOCK_DGRAM)
+        self.endpoint = f"tcp/127.0.0.1:{_port(socket.SOCK_STREAM)}"
+        self.link = CommandLink(f"127.0.0.1:{self.udp}", timeout_s=0.2)
+        self.session = open_session(listen=[self.endpoint])
+        lc = cfg.link
+        self.pub_img = self.session.declare_publisher(rm.topic_key(lc.domain_id, lc.image_topic, rm.IMAGE_TYPE))
+        self.pub_info = self.session.declare_publisher(rm.topic_key(lc.domain_id, lc.info_topic, rm.CAMERA_INFO_TYPE))
+        self.intr = make_camera(cfg)
+        self.fx_scale = fx_scale
+        self.fault = TruckStatus(0)
+        self.commands = []
+        self.armed_at: float | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        i = self.intr
+        k = (i.fx * self.fx_scale, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0)
+        depth = np.full((i.height, i.width), 1.2)
+        n = 0
+        while not self._stop.is_set():
+            cmd = self.link.poll()
+            if cmd is not None and (not self.commands or self.commands[-1] is not cmd):
+                self.commands.append(cmd)
+            if self.armed_at is None and self.link.watchdog.armed:
+                self.armed_at = time.monotonic()
+            state = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True, odometry=0.0)
+            self.link.send_state(state, self.fault)
+            if n % 10 == 0:
+                stamp = rm.Stamp.from_ns(time.monotonic_ns())
+                self.pub_info.put(rm.encode_camera_info(rm.CameraInfo(stamp, "c", i.height, i.width, "plumb_bob", (0.0,) * 5, k)))
+                self.pub_img.put(rm.encode_image(rm.depth_image(stamp, "c", depth + 1e-3 * np.random.default_rng(n).standard_normal(depth.shape))))
+            n += 1
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.link.close()
+        self.session.close()
+
+
+@pytest.fixture
+def cfg():
+    return load_config()
+
+
+def _opts(truck: FakeTruck, **kw) -> RunOptions:
+    return RunOptions(truck=f"127.0.0.1:{truck.udp}", zenoh_connect=[truck.endpoint], connect_timeout_s=10.0,
+                      linger_s=0.1, **kw)
+
+
+def test_arms_with_stop_commands_then_halts_on_a_fault_bit(cfg, capsys):
+    truck = FakeTruck(cfg)
+    try:
+        def estop_later():  # once the controller is lowering
+            t_end = time.monotonic() + 20.0
+            while not any(c.phase is LinkPhase.LOWERING for c in truck.commands) and time.monotonic() < t_end:
+                time.sleep(0.01)
+            time.sleep(0.1)
+            truck.fault = TruckStatus.ESTOP
+
+        threading.Thread(target=estop_later, daemon=True).start()
+        assert run_on_truck(cfg, _opts(truck)) == EXIT_HALTED
+    finally:
+        truck.close()
+    out = capsys.readouterr()
+    assert "truck reports ESTOP" in out.err
+    cmds = truck.commands
+    assert cmds[0].stop and cmds[0].phase is LinkPhase.IDLE  # start-up: stop commands until armed
+    assert any(c.phase is LinkPhase.LOWERING and not c.stop for c in cmds)
+    assert cmds[-1].stop and cmds[-1].phase is LinkPhase.HALTED  # and stop commands at the end
+    assert '"outcome": "halted"' in out.out.strip().splitlines()[-1]
+
+
+def test_a_camera_that_does_not_match_the_config_stops_the_start(cfg, capsys):
+    truck = FakeTruck(cfg, fx_scale=1.2)
+    try:
+        assert run_on_truck(cfg, _opts(truck)) == EXIT_STARTUP
+    finally:
+        truck.close()
+    err = capsys.readouterr().err
+    assert "does not match the config's camera" in err and "/camera/depth/image_raw" in err and "fx" in err
+    assert all(c.stop for c in truck.commands)  # it never asked for motion
+
+
+def test_no_truck_is_a_startup_error(cfg, capsys):
+    opts = RunOptions(truck=f"127.0.0.1:{_port(socket.SOCK_DGRAM)}", zenoh_connect=[f"tcp/127.0.0.1:{_port(socket.SOCK_STREAM)}"],
+                      connect_timeout_s=0.5)
+    assert run_on_truck(cfg, opts) == EXIT_STARTUP
+    err = capsys.readouterr().err
+    assert "no valid truck state" in err and "no depth frame" in err
