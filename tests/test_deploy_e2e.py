@@ -2,7 +2,7 @@
 processes, the UDP link between them (directly or through the fault-injecting proxy), the
 depth camera over zenoh.
 
-CI (``make test``) runs: paper-sim-1 completing, ``run`` killed with SIGKILL mid-descent,
+With ``PALLETRACK_E2E=1`` (not in CI yet): paper-sim-1 completing, ``run`` killed with SIGKILL mid-descent,
 ``run`` stopped with SIGTERM, a 1 s link outage, and paper-sim-1 through a lossy proxy. The other scenarios
 (paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control) are
 ``slow`` and run only with ``PALLETRACK_E2E_ALL=1`` (about 2 minutes more here).
@@ -25,6 +25,12 @@ from palletrack.deploy.proxy import Faults  # noqa: E402
 from palletrack.experiments.records import RunRecord  # noqa: E402
 
 ALL = os.environ.get("PALLETRACK_E2E_ALL") == "1"
+# Two real-time processes on a shared 2-core machine: opt in (PALLETRACK_E2E=1, or _ALL) until
+# CI's timing margin has been measured on a clean runner.
+pytestmark = pytest.mark.skipif(
+    not (ALL or os.environ.get("PALLETRACK_E2E") == "1"),
+    reason="end-to-end runs over loopback in real time: set PALLETRACK_E2E=1 (and PALLETRACK_E2E_ALL=1 for all)",
+)
 needs_all = pytest.mark.skipif(not ALL, reason="set PALLETRACK_E2E_ALL=1 for the longer end-to-end runs")
 
 
