@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import statistics
 from concurrent.futures import ProcessPoolExecutor
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
         for seed in a.seeds:
             jobs.append((name, seed, "paper", 5.0))
             jobs += [(name, seed, "fast", r) for r in a.rates]
-    with ProcessPoolExecutor(a.workers) as ex:
+    with ProcessPoolExecutor(a.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         rows = []
         for i, r in enumerate(ex.map(one, jobs), 1):
             rows.append(r)

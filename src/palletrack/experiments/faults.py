@@ -9,6 +9,7 @@ motion. :func:`run_faults` runs the table (in a process pool), :func:`fault_tabl
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -103,7 +104,7 @@ def run_faults(cases=FAULTS, scenarios=SCENARIOS, workers: int | None = None) ->
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers <= 1:
         return [_job(j) for j in jobs]
-    with ProcessPoolExecutor(workers) as ex:
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         return list(ex.map(_job, jobs))
 
 
