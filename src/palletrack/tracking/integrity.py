@@ -53,7 +53,7 @@ class IntegrityParams:
     split_height: float = 0.02
     max_part_disagreement: float = math.radians(0.5)
     part_sigmas: float = 10.0
-    part_max_sigma: float = math.radians(0.1)
+    part_max_sigma: float = math.radians(0.08)
     part_min_points: int = 200
 
     def __post_init__(self) -> None:

@@ -1,9 +1,12 @@
 """The pallet tracker: one call per frame.
 
-``start(points_C, state)`` at the beginning of the descent keeps the cropped, downsampled
-pallet as the reference (KD-tree and normals built once); ``update(points_C, state)``
-predicts where the fork has carried it, crops the frame around that prediction, registers
-the crop onto the reference and returns a :class:`TrackingEstimate`.
+``start(points_C, state)`` at the beginning of the descent measures the load's extent,
+keeps the cropped, downsampled pallet and load as the reference (KD-tree and normals built
+once) and measures how well the frame fits its own reference (the integrity baseline);
+``update(points_C, state)`` predicts where the fork has carried it (or takes the resting
+pallet's pose, ``prior_T_o_pallet``), crops the frame around that prediction, registers the
+crop onto the reference, judges the fit (gates, then the integrity checks) and returns a
+:class:`TrackingEstimate`.
 """
 
 from __future__ import annotations
@@ -17,9 +20,9 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
 from .crop import CropSettings, LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
-from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
+from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams, register
