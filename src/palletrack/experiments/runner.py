@@ -21,10 +21,10 @@ from ..kinematics import make_kinematics
 from ..tracking import make_tracker
 from .estimates import EstimateLog, EstimateRecorder
 from .plots import plot_run, plot_summary
-from .records import RunRecord, classify
+from .records import RunRecord, classify, phase_times
 
 if TYPE_CHECKING:
-    from ..sim import EpisodeLog
+    from ..sim import EpisodeLog, Recorder
 
 __all__ = ["RunResult", "run_scenario", "summarize", "reproduce", "PAPER_SCENARIOS", "write_results"]
 
@@ -50,6 +50,7 @@ def run_scenario(
     extra_overrides: Sequence[str] = (),
     settle_s: float = 1.0,
     on_progress: Callable[[float, float], None] | None = None,
+    extra_recorder: Callable[[object], Recorder] | None = None,
 ) -> RunResult:
     """Run one scenario to the controller's end (DONE/HALTED, then ``settle_s`` holding still
     so that what the pallet does after the tines are out is measured) or the scenario's
@@ -57,7 +58,8 @@ def run_scenario(
 
     ``controller``: ``"proposed"``, ``"none"`` or ``None`` for the scenario's own choice;
     ``extra_overrides`` go on top of the scenario's own. ``on_progress(t, t_max)`` is called
-    now and then (for a progress bar).
+    now and then (for a progress bar). ``extra_recorder(controller)`` makes one more
+    :class:`~palletrack.sim.Recorder` for the run (e.g. a bag writer).
     """
     from ..sim import UnloadEnv, get_scenario, run_episode
 
@@ -71,28 +73,54 @@ def run_scenario(
     # frame (or the measured compute time when that is null) while the physics goes on
     runner = ScheduledRunner(tracker, cfg.sim.tracker_latency_s)
     ctl = make_controller(cfg, kind, tracker=tracker, kinematics=kin, runner=runner)
-    recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
+    est_recorder = EstimateRecorder(ctl, on_progress, scenario.max_duration_s)
+    recorder = est_recorder if extra_recorder is None else _Both(est_recorder, extra_recorder(ctl))
     wall0 = time.perf_counter()
     try:
         log = run_episode(env, ctl, scenario.max_duration_s, recorder=recorder, tail_s=settle_s)
     finally:
         env.close()
     wall = time.perf_counter() - wall0
-    estimates = recorder.estimates()
-    record = summarize(log, estimates, kind, name, wall, ctl.events)
+    estimates = est_recorder.estimates()
+    wd = ctl.mem.withdrawal
+    bound = round(wd.distance_bound, 4) if wd is not None else None
+    record = summarize(log, estimates, kind, name, wall, ctl.events, bound, ctl.params.mode)
     return RunResult(record, log, estimates, cfg)
 
 
+class _Both:
+    """Two recorders, called in order."""
+
+    def __init__(self, first, second):
+        self.parts = (first, second)
+
+    def on_reset(self, env, obs) -> None:
+        for r in self.parts:
+            r.on_reset(env, obs)
+
+    def on_step(self, obs, command) -> None:
+        for r in self.parts:
+            r.on_step(obs, command)
+
+    def on_end(self, log) -> None:
+        for r in self.parts:
+            r.on_end(log)
+
+
 def summarize(
-    log: EpisodeLog, est: EstimateLog, kind: str, name: str, wall: float, events: Sequence[tuple[float, str]] = ()
+    log: EpisodeLog,
+    est: EstimateLog,
+    kind: str,
+    name: str,
+    wall: float,
+    events: Sequence[tuple[float, str]] = (),
+    withdraw_bound: float | None = None,
+    mode: str = "paper",
 ) -> RunRecord:
     """The run's record from its log (truth, commands) and the controller's estimates."""
-    if log.end_reason == "timeout":
-        halt_reason = f"scenario time limit reached in phase {log.final_phase}"
-    else:
-        halt_reason = log.halt_reason
+    f = log.final_truth
     drag = log.drag_m if log.drag_m is not None else 0.0
-    outcome = classify(log.final_phase, drag)
+    outcome, why = classify(log.end_reason, log.final_phase, log.drag_m, f.tip_clearance, log.halt_reason)
     ok = est.ok
     err = (est.relative_tilt - log.truth["relative_tilt"])[ok]
     updated = np.isfinite(est.valid)
@@ -102,12 +130,11 @@ def summarize(
     est_final = est.relative_tilt[ok][-1] * DEG if np.any(ok) else None
     lat = est.elapsed_s[np.isfinite(est.elapsed_s)]
     t_done = log.done_time_s
-    f = log.final_truth
     return RunRecord(
         scenario=name,
         controller=kind,
         outcome=outcome,
-        halt_reason=halt_reason,
+        halt_reason=log.halt_reason,
         drag_mm=round(drag * 1000.0, 2),
         final_fork_tilt_deg=round(float(f.tilt * DEG), 3),
         final_true_relative_tilt_deg=round(float(f.relative_tilt * DEG), 3),
@@ -123,8 +150,14 @@ def summarize(
         sim_time_s=round(float(log.t[-1] - log.t[0]), 2),
         wall_time_s=round(wall, 2),
         events=list(events),
+        outcome_reason=why,
+        final_tip_clearance_m=round(float(f.tip_clearance), 4),
+        truck_travel_m=round(log.truck_travel_m, 4),
         camera_backend=log.camera_backend,
         camera_fallback_reason=log.camera_fallback_reason,
+        withdraw_distance_bound_m=withdraw_bound,
+        phase_s=phase_times(events, float(log.t[-1])),
+        controller_mode=mode,
     )
 
 
@@ -150,16 +183,19 @@ def reproduce(
     extra_overrides: Sequence[str] = (),
     on_run: Callable[[str], Callable[[float, float], None] | None] | None = None,
     seed: int | None = None,
+    extra_recorder_for: Callable[[str], Callable[[object], Recorder]] | None = None,
 ) -> list[RunResult]:
     """Run the paper's scenarios, write results.json, configs, per-run and summary plots.
 
-    ``seed`` replaces every scenario's own seed (sensor noise, cabbage layout) when given.
+    ``seed`` replaces every scenario's own seed (sensor noise, cabbage layout) when given;
+    ``extra_recorder_for(name)`` gives the ``extra_recorder`` of that scenario's run.
     """
     results = []
     for name in names:
         progress = on_run(name) if on_run is not None else None
         results.append(
-            run_scenario(base_cfg, name, seed=seed, extra_overrides=extra_overrides, on_progress=progress)
+            run_scenario(base_cfg, name, seed=seed, extra_overrides=extra_overrides, on_progress=progress,
+                         extra_recorder=extra_recorder_for(name) if extra_recorder_for is not None else None)
         )
     write_results(results, out)
     sims = [(r.log, r.estimates, r.record) for r in results if r.record.scenario.startswith("paper-sim")]
