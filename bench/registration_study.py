@@ -199,12 +199,11 @@ def would_be_error(tracker: PalletTracker, frame, est) -> float:
     return math.degrees(m.relative_tilt - frame.truth.relative_tilt)
 
 
-def run_frames(tracker: PalletTracker, frames, start_index: int = 0) -> list[dict]:
-    """Start on ``frames[start_index]``, update on the rest; one row per update."""
-    f0 = frames[start_index]
-    tracker.start(f0.points_C, f0.state)
+def run_frames(tracker: PalletTracker, start: tuple, frames) -> list[dict]:
+    """Start on ``start`` (points_C, state), update on ``frames``; one row per update."""
+    tracker.start(*start)
     rows = []
-    for f in frames[start_index + 1 :]:
+    for f in frames:
         est = tracker.update(f.points_C, f.state)
         checks = {c.name: (c.failed, c.applicable) for c in est.integrity.checks}
         rows.append(dict(valid=est.valid, err=would_be_error(tracker, f, est), fitness=est.fitness, rmse=est.inlier_rmse,
@@ -218,6 +217,49 @@ def count_checks(rows: list[dict], names=("residuals", "parts")) -> dict:
     for n in names:
         out[f"{n}_failed"] = int(sum(r["checks"].get(n, (False, True))[0] for r in rows))
         out[f"{n}_unjudged"] = int(sum(not r["checks"].get(n, (False, True))[1] for r in rows))
+    return out
+
+
+def moved_load_rows(cfg, kin, make, quick: bool) -> list[dict]:
+    """Rows of :func:`run_frames` for a load that moved on its pallet: leaning back by 0.25,
+    0.5 or 1 deg or forward by 0.5 deg about its near bottom edge, or sliding 20 mm forward,
+    over the accuracy corners; ``row["motion"]`` says which."""
+    p = cfg.pallet
+    moved = []  # a load that leans back on its pallet by an angle, or slides 20 mm
+    pallet = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
+    for load in ("carton", "irregular"):
+        lm = load_model(p.length_m, p.width_m, load)
+        x_near = lm.bounds()[0][0]
+        state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+        T0 = kin.T_o_pallet(state0)
+        f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=100).render(kin.T_o_rgbd(state0), pallet, T0, [ground_plane()], others=[(lm, T0)])
+        start = (f0, state0)
+        for c in ACCURACY_CORNERS[:: 4 if quick else 2]:
+            for motion in ("lean 0.25", "lean 0.5", "lean 1.0", "lean -0.5", "slide 20 mm"):
+                if motion.startswith("lean"):
+                    edge = se3.translation(x_near, 0.0, 0.0)
+                    T_P_load = edge @ se3.rot_y(-math.radians(float(motion.split()[1]))) @ se3.invert(edge)
+                else:
+                    T_P_load = se3.translation(0.02, 0.0, 0.0)
+                f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=3), pallet, p.height_m, state0, *c,
+                                    others=[(lm, T_P_load)])
+                rows = run_frames(make(), start, [f])
+                for r in rows:
+                    r["motion"] = motion
+                moved += rows
+
+    return moved
+
+
+def by_motion(rows: list[dict]) -> dict:
+    """Per load motion: frames, worst |error| of the fit, frames the parts check failed."""
+    out = {}
+    for motion in dict.fromkeys(r["motion"] for r in rows):
+        sel = [r for r in rows if r["motion"] == motion]
+        errs = [abs(r["err"]) for r in sel if math.isfinite(r["err"])]
+        c = count_checks(sel)
+        out[motion] = dict(frames=len(sel), err_min=min(errs), err_max=max(errs), parts_failed=c["parts_failed"], invalid=c["invalid"])
+        print(f"     {motion:>12}: {len(sel):3d} frames, |err| {min(errs):.2f}-{max(errs):.2f}°, parts failed {c['parts_failed']:3d}, invalid {c['invalid']:3d}")
     return out
 
 
@@ -251,7 +293,7 @@ def tall_load_study(quick: bool) -> int:
                     frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=n), model, p.height_m, h0, n, mode))
                     for v, kw in variants.items():
                         tr = make(kw)
-                        rows = run_frames(tr, frames)
+                        rows = run_frames(tr, (frames[0].points_C, frames[0].state), frames[1:])
                         cell[v] += rows
                         if v == "adaptive crop":
                             extent = tr.load_extent
@@ -284,47 +326,26 @@ def tall_load_study(quick: bool) -> int:
         model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton")
         state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
         f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=100).render(kin.T_o_rgbd(state0), model, kin.T_o_pallet(state0), [ground_plane()])
-        start = type("F", (), {"points_C": f0, "state": state0})
+        start = (f0, state0)
         for c in ACCURACY_CORNERS[:: 4 if quick else 1]:
             f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=1), model, p.height_m, state0, *c)
-            suite += run_frames(make(base), [start, f])
+            suite += run_frames(make(base), start, [f])
     for c in accuracy_random_cases(4 if quick else 10, seed=7):
         c = dict(c)
         load, sigma, seed = c.pop("load"), c.pop("sigma"), c.pop("seed")
         model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load=load)
         state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
         f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=100).render(kin.T_o_rgbd(state0), model, kin.T_o_pallet(state0), [ground_plane()])
-        start = type("F", (), {"points_C": f0, "state": state0})
+        start = (f0, state0)
         f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=sigma), seed=seed), model, p.height_m, state0,
                             c.pop("descent"), c.pop("tilt_deg"), c.pop("pitch_deg"), c.pop("offset"), **c)
-        suite += run_frames(make(base), [start, f])
+        suite += run_frames(make(base), start, [f])
     frames = list(descent_sequence(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=5),
                                    pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton"), p.height_m,
                                    descent=0.22, speed=0.1, rate_hz=5.0, surface_pitch=math.radians(-3.0)))
-    suite += run_frames(make(base), frames)
+    suite += run_frames(make(base), (frames[0].points_C, frames[0].state), frames[1:])
 
-    moved = []  # a load that leans back on its pallet by an angle, or slides 20 mm
-    pallet = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
-    for load in ("carton", "irregular"):
-        lm = load_model(p.length_m, p.width_m, load)
-        x_near = lm.bounds()[0][0]
-        state0 = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
-        T0 = kin.T_o_pallet(state0)
-        f0 = make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=100).render(kin.T_o_rgbd(state0), pallet, T0, [ground_plane()], others=[(lm, T0)])
-        start = type("F", (), {"points_C": f0, "state": state0})
-        for c in ACCURACY_CORNERS[:: 4 if quick else 2]:
-            for motion in ("lean 0.25", "lean 0.5", "lean 1.0", "lean -0.5", "slide 20 mm"):
-                if motion.startswith("lean"):
-                    edge = se3.translation(x_near, 0.0, 0.0)
-                    T_P_load = edge @ se3.rot_y(-math.radians(float(motion.split()[1]))) @ se3.invert(edge)
-                else:
-                    T_P_load = se3.translation(0.02, 0.0, 0.0)
-                f = displaced_frame(kin, make_synthetic_camera(cfg, DepthNoise(sigma_m=0.002), seed=3), pallet, p.height_m, state0, *c,
-                                    others=[(lm, T_P_load)])
-                rows = run_frames(make(base), [start, f])
-                for r in rows:
-                    r["motion"] = motion
-                moved += rows
+    moved = moved_load_rows(cfg, kin, lambda: make(base), quick)
 
     def report(name, rows, bins=((0.0, 0.05), (0.05, 0.25), (0.25, 1e9))):
         print(f"   {name}: {len(rows)} frames")
@@ -347,6 +368,7 @@ def tall_load_study(quick: bool) -> int:
         "suite": report("accuracy suite (false alarms = failures at |err| < 0.05 deg)", suite),
         "tall": report("tall loads, adaptive crop", all_rows["adaptive crop + integrity"]),
         "moved_load": report("loads that moved on the pallet (lean back 0.25/0.5/1.0 deg, forward 0.5 deg, slide 20 mm)", moved),
+        "moved_by_motion": by_motion(moved),
     }
     print(json.dumps({"tall_table": summary_rows, "checks": result}))
     return 0
