@@ -153,3 +153,15 @@ def test_camera_intrinsics_round_trip():
     np.testing.assert_allclose(v.reshape(cam.height, cam.width)[:, 0], np.arange(cam.height), atol=1e-9)
     depth[0, 0] = 0.0
     assert np.isnan(cam.unproject(depth)[0, 0]).all()
+
+
+def test_box_expressed_without_the_check_is_the_same_box():
+    rng = np.random.default_rng(5)
+    box = OrientedBox(se3.random_transform(rng, 1.0, 1.0), [0.3, 0.2, 0.1], "fork")
+    T = se3.random_transform(rng, 1.0, 1.0)
+    a, b = box.expressed_in(T, "C"), box.expressed_in(T, "C", check=False)
+    np.testing.assert_array_equal(a.T_frame_box, b.T_frame_box)
+    pts = rng.normal(size=(500, 3)) * 0.3 + T[:3, 3]
+    np.testing.assert_array_equal(a.contains(pts), b.contains(pts))
+    with pytest.raises(ValueError, match="T_C_box"):
+        box.expressed_in(np.diag([1.0, 1.0, 2.0, 1.0]), "C")

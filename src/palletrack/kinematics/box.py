@@ -30,9 +30,17 @@ class OrientedBox:
             raise ValueError(f"OrientedBox: half extents must be finite and > 0, got {h}")
         object.__setattr__(self, "half_extents", h)
 
-    def expressed_in(self, T_new_frame: np.ndarray, new_frame: str) -> "OrientedBox":
-        """The same box, its pose expressed in another frame: ``T_new_box = T_new_frame @ T_frame_box``."""
-        return OrientedBox(T_new_frame @ self.T_frame_box, self.half_extents, new_frame)
+    def expressed_in(self, T_new_frame: np.ndarray, new_frame: str, *, check: bool = True) -> "OrientedBox":
+        """The same box, its pose expressed in another frame: ``T_new_box = T_new_frame @ T_frame_box``.
+
+        ``check=False`` skips validating the product (hot loops, with a ``T_new_frame`` the
+        library computed itself)."""
+        if check:
+            return OrientedBox(T_new_frame @ self.T_frame_box, self.half_extents, new_frame)
+        box = object.__new__(OrientedBox)
+        for name, value in (("T_frame_box", T_new_frame @ self.T_frame_box), ("half_extents", self.half_extents), ("frame", new_frame)):
+            object.__setattr__(box, name, value)
+        return box
 
     def grown(self, margin: float) -> "OrientedBox":
         return OrientedBox(self.T_frame_box, self.half_extents + margin, self.frame)

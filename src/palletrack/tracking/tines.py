@@ -9,6 +9,8 @@ points inside the tines' volume (grown by ``margin``), which is known from the f
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..kinematics import OrientedBox, se3
@@ -16,6 +18,7 @@ from ..kinematics import OrientedBox, se3
 __all__ = ["tine_boxes", "off_tines"]
 
 
+@lru_cache(maxsize=8)
 def tine_boxes(length: float, width: float, thickness: float, spacing: float, margin: float = 0.01) -> tuple[OrientedBox, ...]:
     """The two tines as boxes in the fork frame (origin at the heel on the tines' top
     surface, x along the tines, the tines centred at y = +-spacing/2, ``thickness`` deep
@@ -29,5 +32,5 @@ def off_tines(points_C: np.ndarray, T_C_fork: np.ndarray, length: float, width: 
     """Mask of the (N, 3) points (frame C) that lie outside both tines (:func:`tine_boxes`)."""
     inside = np.zeros(points_C.shape[0], dtype=bool)
     for box in tine_boxes(length, width, thickness, spacing, margin):
-        inside |= box.expressed_in(T_C_fork, "C").contains(points_C)
+        inside |= box.expressed_in(T_C_fork, "C", check=False).contains(points_C)
     return ~inside

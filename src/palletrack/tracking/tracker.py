@@ -147,13 +147,13 @@ class PalletTracker:
     def start_box_C(self, state: ForkState) -> OrientedBox:
         """The box searched at ``start`` (the pallet's column with adaptive cropping), in the
         camera frame, for a fork state."""
-        return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C")
+        return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C", check=False)
 
     def track_box_C(self, T_C_P: np.ndarray) -> OrientedBox:
         """The box cropped at ``update`` for a (guessed) pallet pose in the camera frame."""
         if self._track_box_P is None:
             raise TrackerNotStarted("no reference: call start() first")
-        return self._track_box_P.expressed_in(T_C_P, "C")
+        return self._track_box_P.expressed_in(T_C_P, "C", check=False)
 
     # ------------------------------------------------------------------ API
     def start(self, points_C: np.ndarray, state: ForkState) -> None:
