@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kinematics import se3
-from .observability import DOF_NAMES, point_to_plane_jacobian
+from .observability import DOF_NAMES
 from .reference import Reference
 from .registration import FitResiduals, RegistrationParams, nearest_correspondences
 
@@ -167,7 +167,7 @@ def _part_check(res: FitResiduals, reference: Reference, free: np.ndarray, param
         return Check(name, float("nan"), params.max_part_disagreement, applicable=False, note="pitch is locked")
     ip = free.index(pitch)
     z_ref = reference.points_P[res.ref_index, 2]
-    J = point_to_plane_jacobian(res.points_P, reference.normals_P[res.ref_index])[:, free]
+    J = res.jacobian[:, free]
     w, r = res.weights, res.residuals
     dof = max(float(np.sum(w)) - len(free), 1.0)
     s2 = float(np.sum(w * r * r)) / dof

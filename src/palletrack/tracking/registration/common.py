@@ -73,13 +73,15 @@ class FitResiduals:
 
     ``points_P``: the matched measured points moved into the pallet frame by the solution;
     ``ref_index``: their nearest reference points; ``residuals``: signed point-to-plane
-    distances (m); ``weights``: the robust weights the solver gave them.
+    distances (m); ``weights``: the robust weights the solver gave them; ``jacobian``: (m, 6)
+    point-to-plane rows ``[(p x n)^T, n^T]`` (twist order ``DOF_NAMES``, pallet frame).
     """
 
     points_P: np.ndarray
     ref_index: np.ndarray
     residuals: np.ndarray
     weights: np.ndarray
+    jacobian: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)

@@ -106,5 +106,5 @@ def register_constrained(
         inlier_rmse=float(np.sqrt(np.mean(r * r))),
         information=(J6 * w[:, None]).T @ J6,
         num_measured=num_measured,
-        residuals=FitResiduals(u_ok, j, r, w),
+        residuals=FitResiduals(u_ok, j, r, w, J6),
     )

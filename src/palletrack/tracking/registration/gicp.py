@@ -12,6 +12,7 @@ import numpy as np
 import small_gicp
 
 from ...kinematics import se3
+from ..observability import point_to_plane_jacobian
 from .common import FitResiduals, Registration, RegistrationParams, nearest_correspondences
 
 if TYPE_CHECKING:
@@ -67,5 +68,6 @@ def register_small_gicp(reference: "Reference", points_Ct: np.ndarray, T_P_Ct: n
         inlier_rmse=float(np.sqrt(np.mean(r * r))) if r.size else float("nan"),
         information=Ad.T @ np.array(result.H) @ Ad,
         num_measured=points_Ct.shape[0],
-        residuals=FitResiduals(u[ok], j, r, np.ones_like(r)),  # small_gicp's own weights are not exposed
+        # small_gicp's own weights are not exposed: unit weights
+        residuals=FitResiduals(u[ok], j, r, np.ones_like(r), point_to_plane_jacobian(u[ok], reference.normals_P[j])),
     )
