@@ -1,0 +1,200 @@
+"""End to end over loopback: ``palletrack truck-sim`` and ``palletrack run`` as two OS
+processes, the UDP link between them (directly or through the fault-injecting proxy), the
+depth camera over zenoh.
+
+With ``PALLETRACK_E2E=1`` (not in CI yet): paper-sim-1 completing, ``run`` killed with SIGKILL mid-descent,
+``run`` stopped with SIGTERM, a 1 s link outage, and paper-sim-1 through a lossy proxy. The other scenarios
+(paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control) are
+``slow`` and run only with ``PALLETRACK_E2E_ALL=1`` (about 2 minutes more here).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import time
+
+import pytest
+
+pytest.importorskip("zenoh")
+pytest.importorskip("mujoco")
+
+from palletrack.deploy.loopback import Pair, start_pair  # noqa: E402
+from palletrack.deploy.proxy import Faults  # noqa: E402
+from palletrack.experiments.records import RunRecord  # noqa: E402
+
+ALL = os.environ.get("PALLETRACK_E2E_ALL") == "1"
+# Two real-time processes on a shared 2-core machine: opt in (PALLETRACK_E2E=1, or _ALL) until
+# CI's timing margin has been measured on a clean runner.
+pytestmark = pytest.mark.skipif(
+    not (ALL or os.environ.get("PALLETRACK_E2E") == "1"),
+    reason="end-to-end runs over loopback in real time: set PALLETRACK_E2E=1 (and PALLETRACK_E2E_ALL=1 for all)",
+)
+needs_all = pytest.mark.skipif(not ALL, reason="set PALLETRACK_E2E_ALL=1 for the longer end-to-end runs")
+
+
+@pytest.fixture
+def launch(tmp_path):
+    """Start a truck-sim and a run against it (through a proxy when ``faults`` are given)."""
+    pairs: list[Pair] = []
+
+    def start(scenario: str, truck_args=(), run_args=(), faults: Faults | None = None, seed: int = 0) -> Pair:
+        pair = start_pair(scenario, tmp_path / scenario, truck_args, ["--frame-stamp", "truck", *run_args], faults, seed)
+        pairs.append(pair)
+        return pair
+
+    yield start
+    for pair in pairs:
+        pair.close()
+
+
+def _assert_completed(pair: Pair, run_timeout: float = 240.0) -> dict:
+    rc_run = pair.run.wait(run_timeout)
+    rc_truck = pair.truck.wait(60)
+    assert rc_run == 0, pair.logs()
+    assert rc_truck == 0, pair.logs()
+    res = pair.results()
+    assert res["outcome"] == "completed", res["halt_reason"]
+    assert res["drag_mm"] <= 5.0
+    assert pair.run_summary()["outcome"] == "done"
+    return res
+
+
+@pytest.mark.slow
+def test_paper_sim_1_completes_over_the_link(launch):
+    pair = launch("paper-sim-1")
+    res = _assert_completed(pair)
+    # the keys of `palletrack simulate`'s records, from the truck's ground truth
+    assert {f.name for f in dataclasses.fields(RunRecord)} <= set(res)
+    assert res["episode"]["final_tip_clearance_m"] > 0.0  # the tips are out of the pallet
+    ts = res["truck_sim"]
+    assert ts["kept_up"] and ts["rate_factor"] == 1.0
+    assert ts["watchdog_trips"] == [] and ts["rejected"] == {}
+    assert ts["camera"]["published"] > 50
+    summary = pair.run_summary()
+    assert summary["link_rejected"] == {} and summary["states_lost"] == 0
+    # a camera frame may come too late (render + transfer under load): rejected and counted, never used
+    assert set(summary["rejected_inputs"]) <= {"camera frame"}, [e for e in summary["events"] if "rejected" in e["event"]]
+    print([e for e in summary["events"] if "rejected" in e["event"]], summary["camera"], summary["period_ms"])
+
+
+@pytest.mark.slow
+def test_sigkill_mid_descent_trips_the_truck_watchdog(launch):
+    pair = launch("paper-sim-1")
+    pair.run.wait_for(r"\blowering\b", 120)
+    time.sleep(1.5)
+    assert pair.run.p.poll() is None, pair.logs()  # still lowering
+    t_kill = time.monotonic()  # CLOCK_MONOTONIC: the truck-sim's clock at rate factor 1
+    pair.run.p.send_signal(signal.SIGKILL)
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    trips = res["truck_sim"]["watchdog_trips"]
+    assert len(trips) == 1, pair.logs()
+    trip = trips[0]
+    # commands are stamped when the truck's loop reads them, at most one tick (20 ms) late
+    assert trip["last_command_at"] <= t_kill + 0.025, (trip, t_kill)
+    # lift and drive commanded to zero (tilt held) from this tick on
+    assert trip["hold_applied_at"] - t_kill <= 0.25, (trip, t_kill)
+    # the lift's lag (0.05 m/s for its 0.3 s time constant: 15 mm), no more; the chassis stands
+    assert trip["fork_height_after_s"] - trip["fork_height_at_hold"] > -0.02, pair.logs()
+    assert abs(trip["chassis_x_after_s"] - trip["chassis_x_at_hold"]) < 1e-3
+    assert res["outcome"] == "halted" and "link lost" in res["halt_reason"], pair.logs()
+    assert res["drag_mm"] == 0.0 and res["episode"]["truck_travel_m"] == 0.0
+    print(trip, t_kill)
+
+
+@pytest.mark.slow
+def test_sigterm_sends_stop_commands_before_exiting(launch):
+    pair = launch("paper-sim-1")
+    pair.run.wait_for(r"\blowering\b", 120)
+    time.sleep(1.0)
+    pair.run.p.send_signal(signal.SIGTERM)
+    assert pair.run.wait(30) == 128 + signal.SIGTERM, pair.logs()
+    assert pair.run_summary()["reason"] == "SIGTERM received"
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    # the truck heard the halt over the link: it stopped on the stop commands, not on its watchdog
+    assert res["outcome"] == "halted" and "the controller halted" in res["halt_reason"], pair.logs()
+    assert res["truck_sim"]["watchdog_trips"] == []
+    assert res["drag_mm"] == 0.0
+
+
+@pytest.mark.slow
+def test_link_outage_stops_both_sides(launch):
+    pair = launch("paper-sim-1", faults=Faults())
+    pair.run.wait_for(r"\blowering\b", 120)
+    time.sleep(1.0)
+    pair.proxy.outage(1.0)
+    assert pair.run.wait(60) == 1, pair.logs()
+    assert "truck state stale" in pair.run_summary()["reason"]
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    assert len(res["truck_sim"]["watchdog_trips"]) >= 1
+    assert res["outcome"] == "halted" and res["halt_reason"]
+    assert res["drag_mm"] == 0.0
+
+
+@pytest.mark.slow
+def test_lossy_link_completes_or_halts_with_a_reason_never_drags(launch):
+    faults = Faults(drop=0.10, duplicate=0.05, reorder=0.05, delay_s=0.020, jitter_s=0.010)
+    pair = launch("paper-sim-1", faults=faults, seed=1)
+    rc_run = pair.run.wait(240)
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    summary = pair.run_summary()
+    assert res["drag_mm"] <= 5.0
+    if rc_run == 0:
+        assert res["outcome"] == "completed"
+    else:
+        assert rc_run == 1 and summary["reason"], pair.logs()
+        assert res["outcome"] == "halted"
+    counts = pair.proxy.counts
+    assert counts["to_truck_dropped"] > 0 and counts["to_controller_duplicated"] > 0
+    # duplicates and reordered datagrams are rejected by the stream rules, on both ends
+    assert res["truck_sim"]["rejected"].get("sequence", 0) > 0
+    assert summary["link_rejected"].get("sequence", 0) > 0
+
+
+@pytest.mark.slow
+@needs_all
+@pytest.mark.parametrize("scenario", ["paper-truck-1", "paper-truck-2"])
+def test_table_ii_conditions_complete_over_the_link(launch, scenario):
+    _assert_completed(launch(scenario))
+
+
+@pytest.mark.slow
+@needs_all
+def test_paper_sim_3_completes_in_slow_motion(launch):
+    # the cabbage cage's 36 free bodies: physics alone ran at 0.8-1.07x real time here (load 7-1);
+    # at 0.5 the truck-sim fell behind at load 8
+    pair = launch("paper-sim-3", truck_args=["--rate-factor", "0.3"], run_args=["--rate-factor", "0.3"])
+    res = _assert_completed(pair, run_timeout=600)
+    assert res["truck_sim"]["rate_factor"] == 0.3
+
+
+@pytest.mark.slow
+@needs_all
+def test_paper_sim_2_without_tilt_control_halts(launch):
+    pair = launch("paper-sim-2", run_args=["--controller", "none"])
+    assert pair.run.wait(240) == 1, pair.logs()
+    assert "wedged" in pair.run_summary()["reason"]
+    assert pair.truck.wait(60) == 0
+    res = pair.results()
+    assert res["outcome"] == "halted" and res["drag_mm"] == 0.0
+
+
+@pytest.mark.slow
+@needs_all
+def test_receive_stamps_never_drag(tmp_path):
+    # frames stamped on receipt arrive 100-300 ms after capture here: the withdrawal's
+    # pallet-vs-odometry check may see the truck's travel in that time and halt; never a drag
+    pair = start_pair("paper-sim-1", tmp_path / "recv", run_args=["--frame-stamp", "receive"])
+    try:
+        rc = pair.run.wait(240)
+        assert pair.truck.wait(60) == 0, pair.logs()
+        res = pair.results()
+        assert res["drag_mm"] <= 5.0
+        assert (rc, res["outcome"]) in ((0, "completed"), (1, "halted")), pair.logs()
+    finally:
+        pair.close()
