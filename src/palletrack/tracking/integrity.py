@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kinematics import se3
-from .observability import DOF_NAMES, point_to_plane_jacobian
+from .observability import DOF_NAMES
 from .reference import Reference
 from .registration import FitResiduals, RegistrationParams, nearest_correspondences
 
@@ -53,7 +53,7 @@ class IntegrityParams:
     split_height: float = 0.02
     max_part_disagreement: float = math.radians(0.5)
     part_sigmas: float = 10.0
-    part_max_sigma: float = math.radians(0.1)
+    part_max_sigma: float = math.radians(0.08)
     part_min_points: int = 200
 
     def __post_init__(self) -> None:
@@ -167,7 +167,7 @@ def _part_check(res: FitResiduals, reference: Reference, free: np.ndarray, param
         return Check(name, float("nan"), params.max_part_disagreement, applicable=False, note="pitch is locked")
     ip = free.index(pitch)
     z_ref = reference.points_P[res.ref_index, 2]
-    J = point_to_plane_jacobian(res.points_P, reference.normals_P[res.ref_index])[:, free]
+    J = res.jacobian[:, free]
     w, r = res.weights, res.residuals
     dof = max(float(np.sum(w)) - len(free), 1.0)
     s2 = float(np.sum(w * r * r)) / dof

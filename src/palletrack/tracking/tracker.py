@@ -1,9 +1,12 @@
 """The pallet tracker: one call per frame.
 
-``start(points_C, state)`` at the beginning of the descent keeps the cropped, downsampled
-pallet as the reference (KD-tree and normals built once); ``update(points_C, state)``
-predicts where the fork has carried it, crops the frame around that prediction, registers
-the crop onto the reference and returns a :class:`TrackingEstimate`.
+``start(points_C, state)`` at the beginning of the descent measures the load's extent,
+keeps the cropped, downsampled pallet and load as the reference (KD-tree and normals built
+once) and measures how well the frame fits its own reference (the integrity baseline);
+``update(points_C, state)`` predicts where the fork has carried it (or takes the resting
+pallet's pose, ``prior_T_o_pallet``), crops the frame around that prediction, registers the
+crop onto the reference, judges the fit (gates, then the integrity checks) and returns a
+:class:`TrackingEstimate`.
 """
 
 from __future__ import annotations
@@ -17,14 +20,14 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, ForkState, OrientedBox, TruckKinematics, se3
 from .crop import CropSettings, LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
-from .tines import off_tines
-from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
+from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams, register
 from .sampling import crop, sample_crop_with_share
+from .tines import off_tines
 
 __all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates"]
 
@@ -144,13 +147,13 @@ class PalletTracker:
     def start_box_C(self, state: ForkState) -> OrientedBox:
         """The box searched at ``start`` (the pallet's column with adaptive cropping), in the
         camera frame, for a fork state."""
-        return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C")
+        return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C", check=False)
 
     def track_box_C(self, T_C_P: np.ndarray) -> OrientedBox:
         """The box cropped at ``update`` for a (guessed) pallet pose in the camera frame."""
         if self._track_box_P is None:
             raise TrackerNotStarted("no reference: call start() first")
-        return self._track_box_P.expressed_in(T_C_P, "C")
+        return self._track_box_P.expressed_in(T_C_P, "C", check=False)
 
     # ------------------------------------------------------------------ API
     def start(self, points_C: np.ndarray, state: ForkState) -> None:
