@@ -161,8 +161,7 @@ def test_camera_specs():
     assert info_topic_beside("/front/depth/image_rect") == "/front/depth/camera_info"
 
 
-def test_zenoh_source_delivers_unprojected_frames_and_refuses_a_mismatch():
-    pytest.importorskip("zenoh")
+def _zenoh_source_case():
     from palletrack.deploy.camera import ZenohDepthSource
     from palletrack.deploy.zenoh_io import open_session
 
@@ -204,6 +203,13 @@ def test_zenoh_source_delivers_unprojected_frames_and_refuses_a_mismatch():
     finally:
         sub_s.close()
         pub_s.close()
+
+
+def test_zenoh_source_delivers_unprojected_frames_and_refuses_a_mismatch():
+    pytest.importorskip("zenoh")
+    from palletrack.deploy.zenoh_io import in_fresh_process
+
+    in_fresh_process(_zenoh_source_case)  # zenoh's threads stay out of the test process
 
 
 def test_proxy_injects_the_faults_it_is_given():

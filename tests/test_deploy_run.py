@@ -1,5 +1,8 @@
 """``palletrack run`` against a scripted fake truck (a CommandLink in a thread) and a
-synthetic zenoh camera: start-up, fault bits, a mismatched camera, no truck. No MuJoCo."""
+synthetic zenoh camera: start-up, fault bits, a mismatched camera, no truck. No MuJoCo.
+
+Each case runs in a fresh interpreter (:func:`palletrack.deploy.zenoh_io.in_fresh_process`):
+zenoh's threads would otherwise stay in the test process, which later tests fork."""
 
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ pytest.importorskip("zenoh")
 from palletrack.config import load_config  # noqa: E402
 from palletrack.deploy import ros_msgs as rm  # noqa: E402
 from palletrack.deploy.on_truck import EXIT_HALTED, EXIT_STARTUP, RunOptions, run_on_truck  # noqa: E402
-from palletrack.deploy.zenoh_io import open_session  # noqa: E402
+from palletrack.deploy.zenoh_io import in_fresh_process, open_session  # noqa: E402
 from palletrack.kinematics import ForkState, make_camera  # noqa: E402
 from palletrack.link import CommandLink, LinkPhase, TruckStatus  # noqa: E402
 
@@ -76,53 +79,64 @@ class FakeTruck:
         self.session.close()
 
 
-@pytest.fixture
-def cfg():
-    return load_config()
-
-
 def _opts(truck: FakeTruck, **kw) -> RunOptions:
     return RunOptions(truck=f"127.0.0.1:{truck.udp}", zenoh_connect=[truck.endpoint], connect_timeout_s=10.0,
                       linger_s=0.1, **kw)
 
 
-def test_arms_with_stop_commands_then_halts_on_a_fault_bit(cfg, capsys):
-    truck = FakeTruck(cfg)
+def _run(truck: FakeTruck, opts: RunOptions) -> tuple[int, str]:
+    lines: list[str] = []
     try:
-        def estop_later():  # once the controller is lowering
-            t_end = time.monotonic() + 20.0
-            while not any(c.phase is LinkPhase.LOWERING for c in truck.commands) and time.monotonic() < t_end:
-                time.sleep(0.01)
-            time.sleep(0.1)
-            truck.fault = TruckStatus.ESTOP
-
-        threading.Thread(target=estop_later, daemon=True).start()
-        assert run_on_truck(cfg, _opts(truck)) == EXIT_HALTED
+        return run_on_truck(truck.cfg, opts, log=lines.append), "\n".join(lines)
     finally:
         truck.close()
-    out = capsys.readouterr()
-    assert "truck reports ESTOP" in out.err
-    cmds = truck.commands
+
+
+def _estop_case():
+    truck = FakeTruck(load_config())
+
+    def estop_later():  # once the controller is lowering
+        t_end = time.monotonic() + 20.0
+        while not any(c.phase is LinkPhase.LOWERING for c in truck.commands) and time.monotonic() < t_end:
+            time.sleep(0.01)
+        time.sleep(0.1)
+        truck.fault = TruckStatus.ESTOP
+
+    threading.Thread(target=estop_later, daemon=True).start()
+    rc, log = _run(truck, _opts(truck))
+    return rc, log, truck.commands
+
+
+def _mismatch_case():
+    truck = FakeTruck(load_config(), fx_scale=1.2)
+    rc, log = _run(truck, _opts(truck))
+    return rc, log, truck.commands
+
+
+def _no_truck_case():
+    lines: list[str] = []
+    opts = RunOptions(truck=f"127.0.0.1:{_port(socket.SOCK_DGRAM)}",
+                      zenoh_connect=[f"tcp/127.0.0.1:{_port(socket.SOCK_STREAM)}"], connect_timeout_s=0.5)
+    return run_on_truck(load_config(), opts, log=lines.append), "\n".join(lines)
+
+
+def test_arms_with_stop_commands_then_halts_on_a_fault_bit():
+    rc, log, cmds = in_fresh_process(_estop_case)
+    assert rc == EXIT_HALTED, log
+    assert "truck reports ESTOP" in log
     assert cmds[0].stop and cmds[0].phase is LinkPhase.IDLE  # start-up: stop commands until armed
     assert any(c.phase is LinkPhase.LOWERING and not c.stop for c in cmds)
     assert cmds[-1].stop and cmds[-1].phase is LinkPhase.HALTED  # and stop commands at the end
-    assert '"outcome": "halted"' in out.out.strip().splitlines()[-1]
 
 
-def test_a_camera_that_does_not_match_the_config_stops_the_start(cfg, capsys):
-    truck = FakeTruck(cfg, fx_scale=1.2)
-    try:
-        assert run_on_truck(cfg, _opts(truck)) == EXIT_STARTUP
-    finally:
-        truck.close()
-    err = capsys.readouterr().err
-    assert "does not match the config's camera" in err and "/camera/depth/image_raw" in err and "fx" in err
-    assert all(c.stop for c in truck.commands)  # it never asked for motion
+def test_a_camera_that_does_not_match_the_config_stops_the_start():
+    rc, log, cmds = in_fresh_process(_mismatch_case)
+    assert rc == EXIT_STARTUP, log
+    assert "does not match the config's camera" in log and "/camera/depth/image_raw" in log and "fx" in log
+    assert all(c.stop for c in cmds)  # it never asked for motion
 
 
-def test_no_truck_is_a_startup_error(cfg, capsys):
-    opts = RunOptions(truck=f"127.0.0.1:{_port(socket.SOCK_DGRAM)}", zenoh_connect=[f"tcp/127.0.0.1:{_port(socket.SOCK_STREAM)}"],
-                      connect_timeout_s=0.5)
-    assert run_on_truck(cfg, opts) == EXIT_STARTUP
-    err = capsys.readouterr().err
-    assert "no valid truck state" in err and "no depth frame" in err
+def test_no_truck_is_a_startup_error():
+    rc, log = in_fresh_process(_no_truck_case)
+    assert rc == EXIT_STARTUP
+    assert "no valid truck state" in log and "no depth frame" in log

@@ -47,3 +47,15 @@ def open_session(*, listen: list[str] = (), connect: list[str] = ()):
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return zenoh.open(c)
+
+
+def in_fresh_process(fn, *args, timeout_s: float = 120.0):
+    """``fn(*args)`` in a new interpreter (multiprocessing "spawn"), its result or exception
+    brought back. zenoh's runtime threads, once started, live as long as the process, and a
+    process with threads must not be forked (a fork-based pool started later may deadlock in
+    a lock one of those threads held): a test suite runs its zenoh users this way. ``fn``
+    must be importable by module and name."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply_async(fn, args).get(timeout_s)
