@@ -17,7 +17,7 @@ import numpy as np
 
 __all__ = ["FAULTS", "SCENARIOS", "FaultCase", "FaultRun", "run_fault", "run_faults", "fault_table"]
 
-SCENARIOS = ("paper-truck-1", "paper-truck-2")  # 4 deg up (carton), 2 deg down (cage)
+SCENARIOS = ("paper-truck-1", "paper-truck-2")  # empty pallet: 4 deg up, 2 deg down
 
 
 @dataclass(frozen=True)
