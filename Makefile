@@ -33,7 +33,7 @@ bench-deps: venv
 		echo "installing libusb-1.0-0 (needed by open3d)"; \
 		apt-get install -y libusb-1.0-0 || { apt-get update && apt-get install -y libusb-1.0-0; }; \
 	fi
-	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev,ray,compare]'
+	$(VENV)/bin/python -m pip install -q -e '.[sim,plots,dev,ray,bags,kinect,compare]'
 
 clean:
 	rm -rf $(VENV) .venvs out .pytest_cache

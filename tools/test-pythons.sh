@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 
 PYTHONS=${PYTHONS:-3.11 3.12 3.13}
 PYTEST_ARGS=${PYTEST_ARGS:-'-q -m "not slow"'}
-EXTRAS=${EXTRAS:-sim,plots,dev}
+EXTRAS=${EXTRAS:-sim,plots,dev,ray,bags,kinect}
 
 find_python() {  # $1 = 3.X -> path of a working interpreter, or nothing
     local v=$1 py
