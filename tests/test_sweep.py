@@ -411,3 +411,24 @@ def test_many_identical_errors_stop_the_sweep_and_retry_errors_runs_them_again(t
     assert "error" not in {r["outcome"] for r in rows}
     (aside,) = tmp_path.glob("errors-*.jsonl")
     assert len(aside.read_text().splitlines()) == MAX_SAME_ERRORS
+
+
+def test_report_lists_the_fast_mode_apart_and_holds_it_to_the_proposed_targets(tmp_path):
+    from palletrack.sweep.report import report_markdown
+    from palletrack.sweep.store import read_meta
+
+    run_sweep(mini(), out=tmp_path, n=1, workers=1, run_fn=fake_run)
+    template = read_rows(tmp_path)[0][0]
+
+    def row(index, controller, mode, outcome):
+        factors = {**template["factors"], "controller_mode": mode}
+        return {**template, "index": index, "controller": controller, "outcome": outcome, "fault": "none",
+                "feasible": True, "factors": factors}
+
+    rows = [row(0, "proposed", "paper", "completed"), row(1, "proposed", "fast", "dragged"),
+            row(2, "none", None, "dragged")]
+    text = report_markdown(read_meta(tmp_path), rows)
+    assert "| proposed-fast |" in text and "| proposed |" in text
+    # the fast run's drag counts against the proposed controller's target; the baseline's does not
+    assert "| no drag | 1 | **missed** |" in text
+    assert "2 runs of the proposed controller" in text

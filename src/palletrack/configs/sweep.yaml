@@ -12,6 +12,10 @@ scenario: {fixed: flat-carton}
 controller: {choice: [proposed, none], weights: [3, 1]}
 
 parameters:
+  # --- the proposed controller in the paper's mode or the fast one (issue 12); the report
+  # lists them as "proposed" and "proposed-fast", both held to the proposed controller's targets
+  controller.mode: {choice: [paper, fast], when: {controller: proposed}}
+
   # --- surface: fixed slab or truck bed on its suspension, rising (up) or falling (down) away
   sim.surface.kind: {choice: [floor, bed], weights: [3, 2]}
   sim.surface.direction: {choice: [up, down]}

@@ -56,7 +56,7 @@ def success_vs_angle(rows: Sequence[Mapping], path: Path) -> Path:
     for (load, ctl), bins in sorted(groups.items()):
         xs = sorted(bins)
         ys = [100.0 * np.mean(bins[x]) for x in xs]
-        ax.plot(np.asarray(xs) + 0.5, ys, marker="o", ls="-" if ctl == "proposed" else "--", label=f"{load}, {ctl}")
+        ax.plot(np.asarray(xs) + 0.5, ys, marker="o", ls="-" if ctl.startswith("proposed") else "--", label=f"{load}, {ctl}")
     ax.set_xlabel("surface slope (deg, + up / - down), 1-deg bins")
     ax.set_ylabel("completed (%)")
     ax.set_ylim(-5, 105)
@@ -104,7 +104,7 @@ def unload_time_vs_angle(rows: Sequence[Mapping], path: Path) -> Path:
             pts[(r["factors"]["load_kind"], r["controller"])].append((r["factors"]["slope_deg"], float(t)))
     for (load, ctl), p in sorted(pts.items()):
         a = np.asarray(p)
-        ax.scatter(a[:, 0], a[:, 1], s=14, marker="o" if ctl == "proposed" else "^", label=f"{load}, {ctl}", alpha=0.7)
+        ax.scatter(a[:, 0], a[:, 1], s=14, marker="o" if ctl.startswith("proposed") else "^", label=f"{load}, {ctl}", alpha=0.7)
     ax.set_xlabel("surface slope (deg, + up / - down)")
     ax.set_ylabel("unload time (s, simulated)")
     ax.set_title("Unload time of completed runs")
@@ -116,7 +116,7 @@ def unload_time_vs_angle(rows: Sequence[Mapping], path: Path) -> Path:
 
 def proposed_outcome_map(rows: Sequence[Mapping], path: Path) -> Path:
     """Where the proposed controller halts: slope against fault, a marker per run's outcome."""
-    prop = [r for r in rows if r["controller"] == "proposed"]
+    prop = [r for r in rows if r["controller"].startswith("proposed")]
     faults = sorted({r["fault"] for r in prop}, key=lambda f: (f != "none", f))
     fig = _figure(8.0, max(3.0, 0.35 * len(faults) + 1.5))
     ax = fig.add_subplot()

@@ -123,11 +123,27 @@ def _run_list(rows: list[dict], columns: list[tuple[str, Callable[[dict], Any]]]
 # --- the report --------------------------------------------------------------------------
 
 
+def controller_label(row: Mapping[str, Any]) -> str:
+    """``proposed`` (paper mode), ``proposed-fast`` or the baseline's name: the report's
+    controller column; both proposed modes are held to the proposed controller's targets."""
+    mode = (row.get("factors") or {}).get("controller_mode")
+    return f"{row['controller']}-fast" if mode == "fast" else row["controller"]
+
+
+def is_proposed(row: Mapping[str, Any]) -> bool:
+    return row["controller"].startswith("proposed")
+
+
+def labelled(rows: Iterable[Mapping[str, Any]]) -> list[dict]:
+    """The rows with ``controller`` replaced by :func:`controller_label`."""
+    return [{**r, "controller": controller_label(r)} for r in rows]
+
+
 def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[str] = ()) -> str:
-    rows = sorted(rows, key=lambda r: r["index"])
+    rows = sorted(labelled(rows), key=lambda r: r["index"])
     outcomes = [o for o in ordered_outcomes(r["outcome"] for r in rows) if any(r["outcome"] == o for r in rows)]
     outcomes = outcomes or ["completed"]
-    controllers = sorted({r["controller"] for r in rows}, key=lambda c: (c != "proposed", c))
+    controllers = sorted({r["controller"] for r in rows}, key=lambda c: (not c.startswith("proposed"), c))
     walls = [r["wall_time_s"] for r in rows if r.get("wall_time_s") is not None]
     sims = [_rec(r, "sim_time_s") for r in rows if _rec(r, "sim_time_s")]
     out: list[str] = []
@@ -186,7 +202,7 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
 
     out.append("## Halt and timeout reasons of the proposed controller\n")
     reasons = Counter(_normalize_reason(_reason(r)) for r in rows
-                      if r["controller"] == "proposed" and r["outcome"] in ("halted", "timeout"))
+                      if is_proposed(r) and r["outcome"] in ("halted", "timeout"))
     out.append(_table(["runs", "reason (numbers as #)"], [[n, f"`{t}`"] for t, n in reasons.most_common(25)])
                if reasons else "none")
     out.append("")
@@ -200,7 +216,7 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
     out.append(f"### Unsafe ({len(unsafe)})\n")
     out.append(_run_list(unsafe, [("tip clearance", lambda r: f"{_rec(r, 'final_tip_clearance_m')} m"),
                                   ("final phase", lambda r: _rec(r, "final_phase"))]) + "\n")
-    missed = [r for r in clean if r["controller"] == "proposed" and r["outcome"] != "completed"]
+    missed = [r for r in clean if is_proposed(r) and r["outcome"] != "completed"]
     out.append(f"### Proposed controller, feasible and fault-free, not completed ({len(missed)})\n")
     out.append(_run_list(missed, [("outcome", lambda r: r["outcome"]), ("reason", lambda r: _reason(r))]) + "\n")
     errors = [r for r in rows if r["outcome"] == "error"]
@@ -221,7 +237,7 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
 
 
 def _targets(rows: list[dict]) -> str:
-    prop = [r for r in rows if r["controller"] == "proposed"]
+    prop = [r for r in rows if is_proposed(r)]
     if not prop:
         return "no runs of the proposed controller\n"
     c = Counter(r["outcome"] for r in prop)
@@ -269,7 +285,7 @@ def write_report(out: str | Path, plots: bool = True) -> list[Path]:
         else:
             from .plots import write_plots
 
-            written = write_plots(rows, out)
+            written = write_plots(labelled(rows), out)
             names = [p.name for p in written]
     path = out / REPORT_FILE
     path.write_text(report_markdown(meta, rows, names) + note)

@@ -165,6 +165,8 @@ def run_factors(cfg, controller: str, fault: str) -> dict[str, Any]:
         mass = 0.0
     return {
         "controller": controller,
+        # the proposed controller's mode (paper | fast); None for the baseline
+        "controller_mode": cfg.controller.mode if controller == "proposed" else None,
         "fault": fault,
         "surface_kind": s.surface.kind,
         "surface_direction": s.surface.direction,
