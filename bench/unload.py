@@ -3,12 +3,16 @@
 Runs every scenario of the set twice side by side in the simulator -- ``controller.mode:
 paper`` with ``camera.rate_hz=5`` and ``controller.mode: fast`` with ``camera.rate_hz=30`` --
 plus fast mode at 15 and 10 Hz (``--rates``) to show how the gain depends on the tracking
-rate. Outcomes come from the simulator's truth (drag, tips out). Per run: unload time and
+rate. The set is the paper's eight scenarios plus ``--sweep-sample N`` runs of the default
+sweep (``configs/sweep.yaml``: its first N runs that the proposed controller gets without a
+fault and on a feasible surface, with their drawn settings and seeds; the mode and camera rate
+are the benchmark's). Outcomes come from the simulator's truth (drag, tips out). Per run: unload time and
 its phases (lowering, aligning, withdrawal), drag, final true relative tilt. Prints a table
 and ends with one JSON line: ``median_speedup`` (paper time / fast time at 30 Hz),
 ``min_speedup``, ``drags_fast``, ``drags_paper``, ``unsafe_fast``, the speedup per rate.
 
-    .venv/bin/python bench/unload.py [--scenarios ...] [--seeds 0 1] [--rates 30 15 10] [--workers 2]
+    .venv/bin/python bench/unload.py [--scenarios ...] [--sweep-sample 6] [--seeds 0 1] [--rates 30 15 10]
+                                     [--workers 2]
                                      [--rows out/unload.jsonl] [--plot docs/unload_vs_rate.png]
 
 ``--rows`` keeps every run as a JSON line; ``--plot`` draws the unload time per scenario
@@ -28,18 +32,38 @@ from concurrent.futures import ProcessPoolExecutor
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 PAPER = [f"paper-sim-{i}" for i in range(1, 5)] + [f"paper-truck-{i}" for i in range(1, 5)]
-EXTRA = ["flat-carton", "up-5deg-carton", "bed-down-cage"]
+#: keys the benchmark sets itself (a sweep run's drawn values for them are dropped)
+OWN_KEYS = ("controller.mode", "camera.rate_hz")
+
+
+def sweep_sample(n: int) -> list[tuple[str, str, int, tuple[str, ...]]]:
+    """``(label, scenario, seed, overrides)`` of the default sweep's first ``n`` runs of the
+    proposed controller without a fault on a feasible surface (the sweep's own draw)."""
+    from palletrack.config import load_config
+    from palletrack.sweep.sampling import draw_run
+    from palletrack.sweep.spec import load_spec
+
+    spec, base = load_spec(), load_config()
+    out, i = [], 0
+    while len(out) < n and i < spec.runs:
+        d = draw_run(spec, base, i)
+        i += 1
+        if d.task.controller != "proposed" or d.fault != "none" or not d.feasibility.feasible:
+            continue
+        sets = tuple(o for o in d.task.overrides if o.split("=", 1)[0] not in OWN_KEYS)
+        out.append((f"sweep-{d.task.index}", d.task.scenario, d.task.seed, sets))
+    return out
 
 
 def one(job):
-    name, seed, mode, rate = job
+    label, name, seed, base_sets, mode, rate = job
     from palletrack.config import load_config
     from palletrack.experiments.runner import run_scenario
 
-    sets = [f"controller.mode={mode}", f"camera.rate_hz={rate}", "tracker.num_threads=1"]
+    sets = [*base_sets, f"controller.mode={mode}", f"camera.rate_hz={rate}", "tracker.num_threads=1"]
     r = run_scenario(load_config(), name, seed=seed, extra_overrides=sets).record
     return {
-        "scenario": name, "seed": seed, "mode": mode, "rate_hz": rate, "controller": r.controller,
+        "scenario": label, "seed": seed, "mode": mode, "rate_hz": rate, "controller": r.controller,
         "outcome": r.outcome, "halt_reason": r.halt_reason, "unload_s": r.unload_time_s, "drag_mm": r.drag_mm,
         "final_true_rel_deg": r.final_true_relative_tilt_deg, "phases": r.phase_s,
         "wall_s": r.wall_time_s,
@@ -48,7 +72,8 @@ def one(job):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenarios", nargs="*", default=PAPER + EXTRA)
+    ap.add_argument("--scenarios", nargs="*", default=PAPER)
+    ap.add_argument("--sweep-sample", type=int, default=6, help="runs drawn from the default sweep")
     ap.add_argument("--seeds", nargs="*", type=int, default=[0])
     ap.add_argument("--rates", nargs="*", type=float, default=[30.0, 15.0, 10.0])
     ap.add_argument("--workers", type=int, default=2)
@@ -60,11 +85,11 @@ def main(argv=None) -> int:
         with open(a.from_rows) as f:
             rows = [json.loads(line) for line in f if line.strip()]
         return report(rows, a)
+    cases = [(name, name, seed, ()) for name in a.scenarios for seed in a.seeds] + sweep_sample(a.sweep_sample)
     jobs = []
-    for name in a.scenarios:
-        for seed in a.seeds:
-            jobs.append((name, seed, "paper", 5.0))
-            jobs += [(name, seed, "fast", r) for r in a.rates]
+    for case in cases:
+        jobs.append((*case, "paper", 5.0))
+        jobs += [(*case, "fast", r) for r in a.rates]
     with ProcessPoolExecutor(a.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         rows = []
         for i, r in enumerate(ex.map(one, jobs), 1):
