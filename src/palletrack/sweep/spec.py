@@ -36,15 +36,27 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-import numpy as np
 import yaml
 
+from .distributions import (
+    DIST_KINDS,
+    Choice,
+    Distribution,
+    Fixed,
+    TimeWindow,
+    Uniform,
+    distribution_json,
+    freeze,
+    is_number,
+    parse_distribution,
+    plain,
+    possible_values,
+)
 from .errors import SpecError
 
 __all__ = [
@@ -84,61 +96,6 @@ WORKER_OVERRIDES: Mapping[str, Any] = {
 }
 SNAP_MODES = ("physics_period",)
 _TOP_KEYS = {"version", "seed", "runs", "run_time_limit_s", "scenario", "controller", "parameters", "faults"}
-
-
-@dataclass(frozen=True)
-class Uniform:
-    lo: float | tuple[float, ...]
-    hi: float | tuple[float, ...]
-    digits: int | None = None
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        if isinstance(self.lo, tuple):
-            return [self._round(float(rng.uniform(a, b))) for a, b in zip(self.lo, self.hi)]
-        return self._round(float(rng.uniform(self.lo, self.hi)))
-
-    def _round(self, v: float) -> float:
-        return v if self.digits is None else round(v, self.digits)
-
-
-@dataclass(frozen=True)
-class Choice:
-    values: tuple[Any, ...]
-    weights: tuple[float, ...] | None = None
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        p = None
-        if self.weights is not None:
-            w = np.asarray(self.weights, dtype=float)
-            p = w / w.sum()
-        return _plain(self.values[int(rng.choice(len(self.values), p=p))])
-
-
-@dataclass(frozen=True)
-class Fixed:
-    value: Any
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        return _plain(self.value)
-
-
-@dataclass(frozen=True)
-class TimeWindow:
-    """``[start, start + length]`` with start and length uniform."""
-
-    start: tuple[float, float]
-    length: tuple[float, float]
-    digits: int | None = None
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        s = float(rng.uniform(*self.start))
-        e = s + float(rng.uniform(*self.length))
-        if self.digits is not None:
-            s, e = round(s, self.digits), round(e, self.digits)
-        return [s, e]
-
-
-Distribution = Uniform | Choice | Fixed | TimeWindow
 
 
 @dataclass(frozen=True)
@@ -239,11 +196,11 @@ def parse_spec(text: str, source: str = "<string>") -> SweepSpec:
     seed = _int(data.get("seed", 0), "seed", problems, lo=0)
     runs = _int(data.get("runs", 100), "runs", problems, lo=1)
     limit = data.get("run_time_limit_s", 900.0)
-    if not _is_number(limit) or not limit > 0:
+    if not is_number(limit) or not limit > 0:
         problems.append(f"run_time_limit_s: must be a number of seconds > 0, not {limit!r}")
         limit = 1.0
-    scenario = _dist(data.get("scenario", {"fixed": "flat-carton"}), "scenario", problems, scalar_only=True)
-    controller = _dist(data.get("controller", {"fixed": "proposed"}), "controller", problems, scalar_only=True)
+    scenario = parse_distribution(data.get("scenario", {"fixed": "flat-carton"}), "scenario", problems, scalar_only=True)
+    controller = parse_distribution(data.get("controller", {"fixed": "proposed"}), "controller", problems, scalar_only=True)
     if controller is not None:
         for v in possible_values(controller):
             if v not in ("proposed", "none"):
@@ -274,7 +231,7 @@ def parse_spec(text: str, source: str = "<string>") -> SweepSpec:
             problems.append(f"{where}: must be a mapping with keys probability and set")
             continue
         prob = raw.get("probability")
-        if not _is_number(prob) or not 0.0 <= prob <= 1.0:
+        if not is_number(prob) or not 0.0 <= prob <= 1.0:
             problems.append(f"{where}.probability: must be a number in [0, 1], not {prob!r}")
             continue
         total += prob
@@ -302,8 +259,8 @@ def parse_spec(text: str, source: str = "<string>") -> SweepSpec:
         "seed": seed,
         "runs": runs,
         "run_time_limit_s": float(limit),
-        "scenario": _dist_json(scenario),
-        "controller": _dist_json(controller),
+        "scenario": distribution_json(scenario),
+        "controller": distribution_json(controller),
         "parameters": [_param_json(p) for p in params],
         "faults": [{"name": f.name, "probability": f.probability, "set": [_param_json(p) for p in f.parameters]}
                    for f in faults],
@@ -316,10 +273,6 @@ def parse_spec(text: str, source: str = "<string>") -> SweepSpec:
 # --- parsing helpers ---------------------------------------------------------------------
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _int(v: Any, where: str, problems: list[str], lo: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         problems.append(f"{where}: must be an integer >= {lo}, not {v!r}")
@@ -327,101 +280,7 @@ def _int(v: Any, where: str, problems: list[str], lo: int) -> int:
     return v
 
 
-def _plain(v: Any) -> Any:
-    """A YAML value as plain Python (tuples from the spec back to lists)."""
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
-
-
-def freeze(v: Any) -> Any:
-    """A YAML value made hashable and comparable (lists to tuples, nested)."""
-    if isinstance(v, list):
-        return tuple(freeze(x) for x in v)
-    return v
-
-
-def _bounds(v: Any, where: str, problems: list[str]) -> tuple[Any, Any] | None:
-    if not (isinstance(v, list) and len(v) == 2):
-        problems.append(f"{where}: must be [lo, hi]")
-        return None
-    lo, hi = v
-    if _is_number(lo) and _is_number(hi):
-        if lo > hi:
-            problems.append(f"{where}: lo {lo!r} > hi {hi!r}")
-            return None
-        return float(lo), float(hi)
-    if (isinstance(lo, list) and isinstance(hi, list) and len(lo) == len(hi) and lo
-            and all(_is_number(x) for x in lo + hi)):
-        if any(a > b for a, b in zip(lo, hi)):
-            problems.append(f"{where}: lo {lo!r} > hi {hi!r} in some component")
-            return None
-        return tuple(float(x) for x in lo), tuple(float(x) for x in hi)
-    problems.append(f"{where}: lo and hi must be finite numbers, or lists of them of one length")
-    return None
-
-
-_DIST_KINDS = ("uniform", "choice", "fixed", "window")
-
-
-def _dist(raw: Any, where: str, problems: list[str], scalar_only: bool = False) -> Distribution | None:
-    if not isinstance(raw, dict):
-        problems.append(f"{where}: must be a distribution ({{uniform: [lo, hi]}}, {{choice: [...]}}, {{fixed: v}})")
-        return None
-    kinds = [k for k in _DIST_KINDS if k in raw]
-    if len(kinds) != 1:
-        problems.append(f"{where}: needs exactly one of {', '.join(_DIST_KINDS)}")
-        return None
-    kind = kinds[0]
-    digits = raw.get("digits")
-    if digits is not None and (isinstance(digits, bool) or not isinstance(digits, int) or not 0 <= digits <= 12):
-        problems.append(f"{where}.digits: must be an integer 0..12")
-        digits = None
-    if scalar_only and kind in ("uniform", "window"):
-        problems.append(f"{where}: must be a choice or fixed")
-        return None
-    if kind == "uniform":
-        b = _bounds(raw["uniform"], f"{where}.uniform", problems)
-        return None if b is None else Uniform(b[0], b[1], digits)
-    if kind == "window":
-        w = raw["window"]
-        if not isinstance(w, dict) or set(w) != {"start", "length"}:
-            problems.append(f"{where}.window: must be {{start: [lo, hi], length: [lo, hi]}}")
-            return None
-        s = _bounds(w["start"], f"{where}.window.start", problems)
-        n = _bounds(w["length"], f"{where}.window.length", problems)
-        if s is None or n is None:
-            return None
-        if isinstance(s[0], tuple) or isinstance(n[0], tuple):
-            problems.append(f"{where}.window: start and length bounds must be numbers")
-            return None
-        return TimeWindow(s, n, digits)
-    if kind == "choice":
-        values = raw["choice"]
-        if not isinstance(values, list) or not values:
-            problems.append(f"{where}.choice: must be a non-empty list")
-            return None
-        weights = raw.get("weights")
-        if weights is not None:
-            if (not isinstance(weights, list) or len(weights) != len(values)
-                    or not all(_is_number(w) and w >= 0 for w in weights) or sum(weights) <= 0):
-                problems.append(f"{where}.weights: must be {len(values)} numbers >= 0, not all zero")
-                return None
-            weights = tuple(float(w) for w in weights)
-        return Choice(tuple(freeze(v) for v in values), weights)
-    return Fixed(freeze(raw["fixed"]))
-
-
-def possible_values(dist: Distribution) -> list[Any]:
-    """The values a choice or fixed distribution can take (empty for ranges)."""
-    if isinstance(dist, Choice):
-        return [_plain(v) for v in dist.values]
-    if isinstance(dist, Fixed):
-        return [_plain(dist.value)]
-    return []
-
-
-_PARAM_OPTIONS = {"when", "plus", "snap", "digits", "weights", *_DIST_KINDS}
+_PARAM_OPTIONS = {"when", "plus", "snap", "digits", "weights", *DIST_KINDS}
 
 
 def _parameter(
@@ -435,7 +294,7 @@ def _parameter(
         for opt in raw:
             if opt not in _PARAM_OPTIONS:
                 problems.append(f"{where}.{opt}: unknown option (expected {', '.join(sorted(_PARAM_OPTIONS))})")
-    dist = _dist(raw, where, problems)
+    dist = parse_distribution(raw, where, problems)
     if dist is None:
         return None
     raw = dict(raw)
@@ -463,20 +322,8 @@ def _parameter(
     return Parameter(key, dist, when, plus, snap)
 
 
-def _dist_json(d: Distribution | None) -> dict:
-    if isinstance(d, Uniform):
-        return {"uniform": [_plain(d.lo), _plain(d.hi)], "digits": d.digits}
-    if isinstance(d, TimeWindow):
-        return {"window": {"start": list(d.start), "length": list(d.length)}, "digits": d.digits}
-    if isinstance(d, Choice):
-        return {"choice": _plain(d.values), "weights": None if d.weights is None else list(d.weights)}
-    if isinstance(d, Fixed):
-        return {"fixed": _plain(d.value)}
-    return {}
-
-
 def _param_json(p: Parameter) -> dict:
-    return {"key": p.key, **_dist_json(p.dist), "when": {k: _plain(v) for k, v in p.when.items()},
+    return {"key": p.key, **distribution_json(p.dist), "when": {k: plain(v) for k, v in p.when.items()},
             "plus": p.plus, "snap": p.snap}
 
 
