@@ -432,3 +432,7 @@ def test_report_lists_the_fast_mode_apart_and_holds_it_to_the_proposed_targets(t
     # the fast run's drag counts against the proposed controller's target; the baseline's does not
     assert "| no drag | 1 | **missed** |" in text
     assert "2 runs of the proposed controller" in text
+    assert f"Code: `{template['code']}`." in text
+    # a sweep resumed after the code changed says so
+    rows[0] = {**rows[0], "code": "0123456789-dirty"}
+    assert "**The runs come from different code**" in report_markdown(read_meta(tmp_path), rows)

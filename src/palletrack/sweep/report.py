@@ -153,6 +153,12 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
         f"**{len(rows)} of {meta['runs']} runs** stored, backends {', '.join(sorted({r['backend'] for r in rows})) or '—'}, "
         f"first finished {min((r['finished'] for r in rows), default='—')}, last {max((r['finished'] for r in rows), default='—')}."
     )
+    codes = Counter(r.get("code", "unknown") for r in rows)
+    if len(codes) > 1:
+        out.append("**The runs come from different code** (a sweep resumed after the code changed): "
+                   + ", ".join(f"`{c}` {n} runs" for c, n in codes.most_common()) + ".")
+    elif codes:
+        out.append(f"Code: `{next(iter(codes))}`.")
     cpus = [r["cpu_time_s"] for r in rows if r.get("cpu_time_s") is not None]
     if walls:
         out.append(

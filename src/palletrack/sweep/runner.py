@@ -14,6 +14,7 @@ from typing import Any, Mapping, Protocol
 from .errors import SweepError
 from .execute import RunFn, simulate
 from .sampling import DrawnRun, draw_runs
+from .provenance import code_version
 from .spec import SweepSpec, load_spec
 from .store import ResultsStore
 
@@ -104,6 +105,7 @@ def make_row(draw: DrawnRun, result: Mapping[str, Any], spec: SweepSpec, backend
         "cpu_time_s": result.get("cpu_time_s"),
         "worker": result.get("worker"),
         "backend": backend,
+        "code": code_version(),
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     })
 
