@@ -170,8 +170,10 @@ def test_lateral_slide_and_yaw_stay_locked_to_the_fork():
     """y and yaw of the pallet relative to the fork-carried pose are held (README: they are
     barely observable from above); the free DoFs move."""
     frame, state, truth, T = case("carton", 0.002, 0.2, 3.0, 4.0, 0.05)
-    est = track(start_frame("carton", 0.002), frame, state)
-    T_C_P_pred = KIN.T_C_fork(state) @ KIN.T_fork_pallet
+    tracker = make_tracker(CFG)
+    tracker.start(start_frame("carton", 0.002), STATE0)
+    est = tracker.update(frame, state)
+    T_C_P_pred = KIN.T_C_fork(state) @ tracker.placement.T_fork_pallet  # the carried pose, as measured at start
     D = se3.invert(T_C_P_pred) @ est.T_C_correction @ T_C_P_pred
     assert D[1, 3] == pytest.approx(0.0, abs=1e-9)
     assert math.atan2(D[1, 0], D[0, 0]) == pytest.approx(0.0, abs=1e-9)

@@ -267,7 +267,8 @@ class UnloadController:
                 self.runner = None  # the baseline only logs estimates
                 return None
             m.tracking = True
-            self._event(now, "tracking started")
+            describe = getattr(r.started, "describe", None)  # the pallet's placement on the fork
+            self._event(now, "tracking started" + (f" ({describe()})" if describe else ""))
             return None
         if r.estimate is None:
             return None  # an update queued behind a start that failed

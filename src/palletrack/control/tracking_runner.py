@@ -41,7 +41,7 @@ __all__ = ["TrackingJob", "TrackingResult", "TrackingRunner", "ScheduledRunner",
 class TrackerLike(Protocol):
     """What a runner needs of a tracker (``palletrack.tracking.PalletTracker``)."""
 
-    def start(self, points_C: np.ndarray, state: ForkState) -> None: ...
+    def start(self, points_C: np.ndarray, state: ForkState) -> object: ...
 
     def update(self, points_C: np.ndarray, state: ForkState, *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate: ...
 
@@ -66,7 +66,8 @@ class TrackingJob:
 @dataclass(frozen=True)
 class TrackingResult:
     """A finished job: ``estimate`` for an update, ``error`` when it could not run;
-    ``ready_at`` on the controller's clock, ``compute_s`` wall time of the computation."""
+    ``ready_at`` on the controller's clock, ``compute_s`` wall time of the computation;
+    ``started``: what the tracker's ``start`` returned (the pallet's placement on the fork)."""
 
     job: TrackingJob
     estimate: TrackingEstimate | None
@@ -74,6 +75,7 @@ class TrackingResult:
     ready_at: float
     compute_s: float
     extra: object | None = None
+    started: object | None = None
 
     @property
     def frame_stamp(self) -> float:
@@ -98,14 +100,14 @@ def _supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
     return job
 
 
-def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object]:
-    """Run one job; returns (estimate, error, started, compute seconds, extra)."""
+def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object, object]:
+    """Run one job; returns (estimate, error, started, compute seconds, extra, what start returned)."""
     t0 = time.perf_counter()
     f = job.frame
-    est, err = None, None
+    est, err, start_result = None, None, None
     if job.kind == "start":
         try:
-            tracker.start(f.points_C, job.state)
+            start_result = tracker.start(f.points_C, job.state)
             started = True
         except ValueError as exc:  # too few points in the pallet's box, a bad first frame
             err, started = f"tracking could not start: {exc}", False
@@ -116,7 +118,7 @@ def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[Trackin
     else:
         est = tracker.update(f.points_C, job.state, prior_T_o_pallet=job.prior_T_o_pallet)
     extra = job.extra() if job.extra is not None and err is None else None
-    return est, err, started, time.perf_counter() - t0, extra
+    return est, err, started, time.perf_counter() - t0, extra, start_result
 
 
 class ScheduledRunner:
@@ -134,10 +136,10 @@ class ScheduledRunner:
         self._pending: list[TrackingResult] = []
 
     def _begin(self, job: TrackingJob, t_begin: float) -> None:
-        est, err, self._started, compute, extra = _run(self.tracker, job, self._started)
+        est, err, self._started, compute, extra, start_result = _run(self.tracker, job, self._started)
         latency = compute if self.latency_s is None else self.latency_s
         self._free_at = t_begin + latency
-        self._pending.append(TrackingResult(job, est, err, self._free_at, compute, extra))
+        self._pending.append(TrackingResult(job, est, err, self._free_at, compute, extra, start_result))
 
     def submit(self, job: TrackingJob, now: float) -> None:
         self._advance(now)
@@ -188,14 +190,14 @@ class ThreadedRunner:
                     return
                 job, self._queued = self._queued, None
             try:
-                est, err, started, compute, extra = _run(self.tracker, job, self._started)
+                est, err, started, compute, extra, start_result = _run(self.tracker, job, self._started)
             except BaseException as exc:  # re-raised in the control thread by poll()
                 with self._cv:
                     self._error = exc
                 return
             self._started = started
             with self._cv:
-                self._done.append(TrackingResult(job, est, err, self.clock(), compute, extra))
+                self._done.append(TrackingResult(job, est, err, self.clock(), compute, extra, start_result))
 
     def submit(self, job: TrackingJob, now: float) -> None:
         with self._cv:

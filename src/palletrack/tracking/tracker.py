@@ -1,7 +1,7 @@
 """The pallet tracker: one call per frame.
 
-``start(points_C, state)`` at the beginning of the descent measures the load's extent,
-keeps the cropped, downsampled pallet and load as the reference (KD-tree and normals built
+``start(points_C, state)`` at the beginning of the descent measures where the pallet sits
+on the fork (:mod:`~palletrack.tracking.placement`) and the load's extent, keeps the cropped, downsampled pallet and load as the reference (KD-tree and normals built
 once) and measures how well the frame fits its own reference (the integrity baseline);
 ``update(points_C, state)`` predicts where the fork has carried it (or takes the resting
 pallet's pose, ``prior_T_o_pallet``), crops the frame around that prediction, registers the
@@ -23,6 +23,7 @@ from .estimate import TrackingEstimate
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
 from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
+from .placement import Placement, PlacementParams, measure_placement, nominal_placement
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams, register
@@ -67,6 +68,8 @@ class PalletTracker:
     ``num_measured_points`` points of the frame. ``warm_start``: start each registration
     from the last valid estimate of the pallet on the fork (else from the fork-carried
     prediction alone, which is also the fallback when the warm start fails).
+    ``placement``: how ``start`` measures the pallet's placement on the fork (None: take
+    the configured one).
     """
 
     def __init__(
@@ -82,6 +85,7 @@ class PalletTracker:
         gates: Gates,
         warm_start: bool = True,
         integrity: IntegrityParams = IntegrityParams(),
+        placement: PlacementParams | None = PlacementParams(),
     ):
         if min(num_points, num_measured_points) < gates.min_points:
             raise ValueError("num_points and num_measured_points must be >= gates.min_points")
@@ -97,13 +101,14 @@ class PalletTracker:
         self.integrity = integrity
         c = crop_settings
         self._start_box_fork = kinematics.pallet_box_fork(c.column_height if c.adaptive else c.above_top, c.below_top, c.margin)
-        self._T_fork_pallet = kinematics.T_fork_pallet
+        self.placement_params = placement
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget the reference; ``update`` raises until the next ``start``."""
         self._reference: Reference | None = None
+        self._placement: Placement = nominal_placement(self.kinematics, "not started")
         self._state0: ForkState | None = None
         self._pallet_pitch0 = float("nan")
         self._track_box_P: OrientedBox | None = None
@@ -128,6 +133,12 @@ class PalletTracker:
     @property
     def start_state(self) -> ForkState | None:
         return self._state0
+
+    @property
+    def placement(self) -> Placement:
+        """Where ``start`` found the pallet on the fork (the configured placement, with a
+        reason, before ``start`` or when it could not measure it)."""
+        return self._placement
 
     @property
     def load_extent(self) -> LoadExtent | None:
@@ -156,8 +167,10 @@ class PalletTracker:
         return self._track_box_P.expressed_in(T_C_P, "C", check=False)
 
     # ------------------------------------------------------------------ API
-    def start(self, points_C: np.ndarray, state: ForkState) -> None:
-        """Keep the pallet in this frame as the reference (pallet assumed flat on the fork).
+    def start(self, points_C: np.ndarray, state: ForkState) -> Placement:
+        """Keep the pallet in this frame as the reference (pallet assumed flat on the fork)
+        and return where it sits on the fork (:attr:`placement`): the carried pose that
+        ``height_offset``, ``relative_tilt`` and ``relative_roll`` are measured against.
 
         Raises :class:`TooFewPoints` if the box holds fewer than ``gates.min_points`` valid
         points, :class:`~palletrack.tracking.MalformedInput` (a ``ValueError``; a
@@ -169,13 +182,18 @@ class PalletTracker:
         kin = self.kinematics
         c = self.crop_settings
         T_C0_fork = kin.T_C_fork(state)
-        T_C0_P = T_C0_fork @ self._T_fork_pallet
-        box_C = self.start_box_C(state)
+        placement = nominal_placement(kin, "not measured (tracker built without placement parameters)")
+        if self.placement_params is not None:
+            placement = measure_placement(points_C, T_C0_fork, kin, self.camera, lambda p: self._off_tines(p, T_C0_fork, mask=True),
+                                          self.placement_params)
+        T_C0_P = T_C0_fork @ placement.T_fork_pallet
+        T_C0_boxes = T_C0_P @ se3.invert(kin.T_fork_pallet)  # the configured boxes, moved onto the pallet found
+        box_C = self._start_box_fork.expressed_in(T_C0_boxes, "C")
         top = c.above_top
         if c.adaptive:
             extent = measure_load_extent(crop(points_C, box_C, self.camera), T_C0_P, c.column_height, self.camera)
             top = extent.top + c.load_margin
-            box_C = kin.pallet_box_fork(top, c.below_top, c.margin).expressed_in(T_C0_fork, "C")
+            box_C = kin.pallet_box_fork(top, c.below_top, c.margin).expressed_in(T_C0_boxes, "C")
         points_C0, _ = sample_crop_with_share(points_C, box_C, self.camera, self.num_points, self._rng, c.denoise, 4.0)
         points_C0 = self._off_tines(points_C0, T_C0_fork)
         if points_C0.shape[0] < self.gates.min_points:
@@ -191,7 +209,9 @@ class PalletTracker:
             second = self._off_tines(second, T_C0_fork)
             self._baseline = baseline_fit(ref, second, self.registration.fine_max_correspondence, self.registration.num_threads)
         self._state0 = state
-        self._pallet_pitch0 = se3.pitch(kin.T_o_pallet(state))
+        self._placement = placement
+        self._pallet_pitch0 = se3.pitch(kin.T_o_fork(state) @ placement.T_fork_pallet)
+        return placement
 
     def update(
         self, points_C: np.ndarray, state: ForkState, *, prior_T_o_pallet: np.ndarray | None = None
@@ -244,9 +264,10 @@ class PalletTracker:
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ internals
-    def _off_tines(self, points_C: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
+    def _off_tines(self, points_C: np.ndarray, T_C_fork: np.ndarray, *, mask: bool = False) -> np.ndarray:
         g = self.kinematics.geometry
-        return points_C[off_tines(points_C, T_C_fork, g.tine_length, g.tine_width, g.tine_thickness, g.tine_spacing)]
+        keep = off_tines(points_C, T_C_fork, g.tine_length, g.tine_width, g.tine_thickness, g.tine_spacing)
+        return keep if mask else points_C[keep]
 
     def _measure(self, points_C: np.ndarray, T_C_P_guess: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
         # Draw about 1.3x as many pixels as the last frame's share of in-box pixels needs.
@@ -333,7 +354,7 @@ class PalletTracker:
         integrity = check_integrity(reg.residuals, reg.inlier_rmse, self.reference, self._baseline, self.registration, self.integrity)
         if not integrity.ok:
             return TrackingEstimate.invalid(f"integrity check failed: {integrity.reason}", integrity=integrity, **numbers)
-        motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._T_fork_pallet, self._pallet_pitch0)
+        motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._placement.T_fork_pallet, self._pallet_pitch0)
         return TrackingEstimate(
             valid=True,
             relative_tilt=motion.relative_tilt,
