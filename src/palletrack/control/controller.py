@@ -6,7 +6,9 @@ camera frame (:class:`~palletrack.tracking.Frame`, or None), and returns a
 :class:`ForkCommand`. It never waits for ICP: frames go to a
 :class:`~palletrack.control.tracking_runner.TrackingRunner` with the fork state at the
 frame's stamp (:class:`~palletrack.control.history.StateHistory`), and finished estimates
-are used on later steps, each with its age known.
+are used on later steps, each with its age known. This module is the state machine; the
+input intake is :mod:`.intake`, what a tracking result does is :mod:`.results`, the
+withdrawal's guards are :mod:`.withdrawal`.
 
 Phases::
 
@@ -31,30 +33,25 @@ needs no tracking (it logs estimates when it has a tracker).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from ..kinematics import ForkState, TruckKinematics
-from ..tracking.estimate import TrackingEstimate
 from ..tracking.frame import Frame
-from ..tracking.surface import SurfaceEstimate
-from .command import ForkCommand, Phase
 from . import fast
+from .command import ForkCommand, Phase
 from .history import StateHistory
-from .inputs import InputGate, SwitchDebouncer, malformed_frame
+from .inputs import InputGate, SwitchDebouncer
+from .intake import InputIntake
 from .memory import Memory, StepInfo
 from .params import ControllerParams
-from .tracking_runner import ScheduledRunner, TrackerLike, TrackingJob, TrackingResult, TrackingRunner
+from .results import ResultHandling
+from .tracking_runner import ScheduledRunner, TrackerLike, TrackingRunner
 from .withdrawal import WithdrawalMonitor
 
 __all__ = ["StepInfo", "UnloadController", "NoTiltControl", "make_controller"]
 
-_TILT_SLACK = math.radians(1.0)  # a tilt sensor may read a little past the mechanical stops
-_ACTIVE = (Phase.LOWERING, Phase.ALIGNING, Phase.WITHDRAWING)
-
-
-class UnloadController:
+class UnloadController(InputIntake, ResultHandling):
     """The paper's unloading controller. ``step(now, state, frame) -> ForkCommand``.
 
     ``runner``: where tracking runs; default a :class:`ScheduledRunner` with the measured
@@ -175,171 +172,6 @@ class UnloadController:
     def close(self) -> None:
         if self.runner is not None:
             self.runner.close()
-
-    # --- inputs -------------------------------------------------------------------------
-    def _reject(self, now: float, kind: str, reason: str) -> None:
-        m = self.mem
-        m.last_rejection = reason
-        n = m.rejections.get(kind, 0)
-        m.rejections[kind] = n + 1
-        if n == 0:
-            self._event(now, f"rejected {kind}: {reason}")
-
-    def _last_rejected(self) -> str:
-        return f" (last rejected input: {self.mem.last_rejection})" if self.mem.last_rejection else ""
-
-    def _take_state(self, info: StepInfo, now: float, state: ForkState) -> ForkCommand | None:
-        stamped, reason = self.gate.state(state, now)
-        if reason is not None:
-            self._reject(now, "truck state", reason)
-            return None
-        if not stamped.is_finite():
-            return self._halt(info, f"invalid truck state (non-finite values): {stamped}")
-        problem = self._implausible(stamped)
-        if problem:
-            return self._halt(info, f"implausible truck state: {problem}")
-        self.history.add(stamped)
-        switch = self.switch.update(stamped.limit_switch, stamped.stamp)
-        self.mem.last_state = replace(stamped, limit_switch=switch)
-        return None
-
-    def _implausible(self, s: ForkState) -> str | None:
-        """A state outside the truck's joint ranges (with sensor slack) is not believed."""
-        g = self.kin.geometry
-        h_lo, h_hi = g.fork_height_range
-        if not (h_lo - 0.05 <= s.fork_height <= h_hi + 0.05):
-            return f"fork height {s.fork_height:.3f} m outside [{h_lo:.2f}, {h_hi:.2f}] m"
-        if not (self._tilt_lo - _TILT_SLACK <= s.tilt <= self._tilt_hi + _TILT_SLACK):
-            return (
-                f"tilt {math.degrees(s.tilt):.2f} deg outside "
-                f"[{math.degrees(self._tilt_lo):.1f}, {math.degrees(self._tilt_hi):.1f}] deg"
-            )
-        return None
-
-    def _take_frame(self, info: StepInfo, now: float, frame: Frame) -> ForkCommand | None:
-        m = self.mem
-        problem = malformed_frame(frame)
-        if problem is not None:
-            if self.needs_tracking:
-                return self._halt(info, f"malformed camera frame: {problem}")
-            return None
-        if self.runner is None or self.phase not in _ACTIVE:
-            return None
-        reason = self.gate.frame(frame, now)
-        if reason is not None:
-            self._reject(now, "camera frame", reason)
-            return None
-        state = self.history.at(frame.stamp)
-        if state is None:
-            self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
-            return None
-        m.last_frame_rx = now
-        fast_surface = (self.params.mode == "fast" and self.needs_tracking and self.phase is Phase.LOWERING
-                        and not m.touched)
-        extra = fast.surface_job(self.kin, frame, state) if fast_surface else None
-        if not m.start_submitted:
-            if self.phase is Phase.WITHDRAWING:
-                return None  # nothing to compare with
-            m.start_submitted = True
-            self.runner.submit(TrackingJob(frame, state, "start", extra=extra), now)
-            return None
-        prior = m.withdrawal.prior(state.odometry) if m.withdrawal is not None else None
-        if self.phase is Phase.WITHDRAWING and prior is None:
-            return None
-        self.runner.submit(TrackingJob(frame, state, "update", prior, extra), now)
-        return None
-
-    # --- tracking -----------------------------------------------------------------------
-    def _tracking_needed(self) -> bool:
-        if not self.needs_tracking or self.phase not in _ACTIVE:
-            return False
-        return self.phase is not Phase.WITHDRAWING or self.mem.withdrawal.anchor is not None
-
-    def _on_result(self, info: StepInfo, now: float, r: TrackingResult) -> ForkCommand | None:
-        m, p = self.mem, self.params
-        job = r.job
-        if isinstance(r.extra, SurfaceEstimate) and r.extra.valid and r.frame_stamp > m.surface_stamp:
-            m.surface, m.surface_stamp, m.surface_height = r.extra, r.frame_stamp, job.state.fork_height
-        if job.kind == "start":
-            if r.error is not None:
-                if self.needs_tracking:
-                    return self._halt(info, r.error)
-                self.runner = None  # the baseline only logs estimates
-                return None
-            m.tracking = True
-            describe = getattr(r.started, "describe", None)  # the pallet's placement on the fork
-            self._event(now, "tracking started" + (f" ({describe()})" if describe else ""))
-            return None
-        if r.estimate is None:
-            return None  # an update queued behind a start that failed
-        withdrawing_job = job.prior_T_o_pallet is not None
-        if withdrawing_job != (self.phase is Phase.WITHDRAWING):
-            return None  # made for another phase
-        est = r.estimate
-        info.estimates.append(est)
-        info.estimate_stamps.append(r.frame_stamp)
-        age = now - r.frame_stamp
-        if not est.valid or age > p.max_frame_age:
-            m.invalid_frames += 1
-            why = est.reason if not est.valid else f"estimate {age:.3f} s old when it arrived"
-            if self.needs_tracking and m.invalid_frames > p.max_invalid_frames:
-                return self._halt(info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {why})")
-            return None
-        m.invalid_frames = 0
-        if r.frame_stamp > m.rate_stamp:
-            if math.isfinite(m.rate_stamp):
-                hz = 1.0 / (r.frame_stamp - m.rate_stamp)
-                m.rate_hz = hz if m.rate_hz == 0.0 else 0.7 * m.rate_hz + 0.3 * hz
-            m.rate_stamp = r.frame_stamp
-        if withdrawing_job:
-            reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet) if self.needs_tracking else None
-            if reason:
-                return self._halt(info, f"withdrawal: {reason}")
-            m.withdraw_ok_stamp = max(m.withdraw_ok_stamp, r.frame_stamp)
-            return None
-        m.estimate, m.estimate_stamp, m.estimate_state = est, r.frame_stamp, job.state
-        if not self.needs_tracking:
-            return None
-        if abs(est.relative_roll) > p.max_roll:
-            return self._halt(
-                info,
-                f"pallet roll relative to the fork {math.degrees(est.relative_roll):.2f} deg exceeds "
-                f"{math.degrees(p.max_roll):.2f} deg (the fork cannot roll)",
-            )
-        s = job.state  # the fork as it was when the frame was taken
-        within = abs(est.relative_tilt) <= p.tilt_threshold
-        if not m.touched and (not within or est.height_offset > p.witness_release):
-            m.touched = True
-            self._event(now, "touchdown seen by the tracker")
-        if self.adjusts_tilt and not within:
-            needed = s.tilt + est.relative_tilt
-            lo, hi = self._tilt_lo - p.tilt_threshold, self._tilt_hi + p.tilt_threshold
-            if not lo <= needed <= hi:
-                return self._halt(
-                    info,
-                    f"the pallet needs a fork tilt of {math.degrees(needed):.2f} deg, beyond the truck's range "
-                    f"[{math.degrees(self._tilt_lo):.1f}, {math.degrees(self._tilt_hi):.1f}] deg",
-                )
-            m.tilt_reference = float(np.clip(needed, self._tilt_lo, self._tilt_hi))
-        # Aligned frames count only once released, and only while the fork stands still: on a
-        # "down" surface the switch opens before the pallet has turned, and the lift's lag
-        # carries the fork on down for a while after it is told to stop.
-        if self.phase is Phase.ALIGNING and within and r.frame_stamp >= (m.align_since or math.inf):
-            if m.aligned and abs(m.aligned[-1] - s.fork_height) > p.stall_min_motion:
-                m.aligned.clear()
-                m.aligned_poses.clear()
-            m.aligned.append(s.fork_height)
-            m.aligned_poses.append((est.T_o_pallet, s.odometry))
-        else:
-            m.aligned.clear()
-            m.aligned_poses.clear()
-        return None
-
-    def _fresh_estimate(self, now: float) -> TrackingEstimate | None:
-        m = self.mem
-        if m.estimate is None or now - m.estimate_stamp > self.params.max_frame_age + self.params.camera_timeout:
-            return None
-        return m.estimate
 
     # --- phases -------------------------------------------------------------------------
     def _lowering(self, info: StepInfo, now: float, s: ForkState) -> ForkCommand:
