@@ -370,7 +370,8 @@ def test_over_reporting_odometry_no_longer_passes(surface_deg):
     ctl, _ = make(world)
     r = run(ctl, world, tail=0.5)
     assert r.phases[-1] is Phase.HALTED, ctl.events
-    assert "over-reports" in ctl.halt_reason
+    # the pallet check (two estimates past 4 mm) or the odometry speed check, whichever first
+    assert "over-reports" in ctl.halt_reason or "faster than the drive" in ctl.halt_reason
     assert stopped_after(r, halt_time(ctl))
     assert -world.chassis < 0.05
 
@@ -382,8 +383,8 @@ def test_a_pallet_following_the_fork_stops_the_truck_within_a_frame_of_the_thres
             on_step=_fault_at_withdrawal(ctl, lambda w: setattr(w, "stuck_to_fork", True)))
     assert r.phases[-1] is Phase.HALTED and "drag starting" in ctl.halt_reason, ctl.events
     assert stopped_after(r, halt_time(ctl))
-    # the first withdrawal frame (one frame's travel, 2 mm, already dragged) sets the zero;
-    # seen at the first frame past the threshold after it: one more frame's travel at most
+    # the zero is the median of the first three withdrawal frames (2 mm a frame, already
+    # dragged: -1.5 mm measured); two frames past the threshold after it halt
     frame = ctl.params.withdraw_speed * 0.02
     assert world.dragged <= ctl.params.withdraw_drag_halt + 2 * frame + 1e-9
 

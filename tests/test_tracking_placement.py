@@ -102,3 +102,21 @@ def test_a_deck_out_of_view_keeps_the_configured_placement_and_says_why():
     assert not found.measured and "near edge is not seen" in found.reason
     assert np.array_equal(found.T_fork_pallet, KIN.T_fork_pallet)
     assert (found.dx, found.dy, found.yaw) == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.slow
+def test_closed_loop_a_loaded_pallet_8_cm_out_and_2_cm_off_centre_completes():
+    """The simulator's pallet placed 8 cm further out and 2 cm left of the configured
+    placement (paper-truck-3, 500 kg carton, 4 deg up; an empty pallet that far out does not
+    press the heel switch at all): the tracker measures the placement on the simulator's
+    camera and the run completes without drag (the physics' outcome)."""
+    import re
+
+    from palletrack.experiments.runner import run_scenario
+
+    r = run_scenario(load_config(), "paper-truck-3", extra_overrides=["sim.faults.pallet_offset_m=[0.08,0.02]", "tracker.num_threads=1"])
+    assert r.record.outcome == "completed", (r.record.outcome, r.record.outcome_reason)
+    assert r.record.drag_mm <= 5.0
+    started = next(e for _, e in r.record.events if e.startswith("tracking started"))
+    dx, dy = (float(v) / 1000 for v in re.search(r"pallet ([+-]\d+) mm along the tines, ([+-]\d+) mm left", started).groups())
+    assert abs(dx - 0.08) < 0.01 and abs(dy - 0.02) < 0.01, started

@@ -16,12 +16,21 @@ And every camera frame, the pallet: it now rests on the surface, so its predicte
 its last estimated pose before withdrawal, fixed in the world, seen from a chassis that
 moved by the odometry since (:meth:`WithdrawalMonitor.prior`). The tracker registers the
 frame around that prediction; the difference along x of o between estimate and prediction,
-counted from the first withdrawal estimate's, says who is wrong:
+counted from the median of the first ``ZERO_ESTIMATES`` withdrawal estimates' (registering
+around the resting prior and around the fork-carried prediction, the anchor's path, differ
+by a few mm on a bare deck), says who is wrong when ``VOTES[0]`` of the last ``VOTES[1]``
+estimates agree (one noisy estimate does not halt; a drag or an odometry error grows), or
+at once when one estimate is past twice the threshold:
 
 - the pallet **closer** to the truck than predicted by more than ``withdraw_drag_halt``:
   it follows the fork (drag starting), or odometry over-reports;
 - **further** than predicted by more than ``withdraw_odometry_disagreement``: the truck
   moved more than odometry says (odometry frozen or slipping).
+
+Measured (the sweep's fault-free false alarm, ``tests/test_withdrawal.py``): with 3.8 mm
+depth noise at 28.6 Hz one estimate's offset scatters by about 1.5 mm, single ones reach
+4-5 mm; a single first estimate as the zero (+2.0 mm there) and a single estimate past
+4 mm halted a run 0.5 s into its withdrawal with 0.6 mm of true drag.
 """
 
 from __future__ import annotations
@@ -39,6 +48,8 @@ __all__ = ["WithdrawalMonitor"]
 
 _MIN_PROGRESS = 0.005  # m of odometry that count as "advancing"
 _SPEED_WINDOW = 0.4  # s over which odometry speed is judged
+ZERO_ESTIMATES = 3  # the zero of the pallet check: the median of this many first offsets
+VOTES = (2, 3)  # halt when this many of the last so many estimates are past a threshold
 
 
 class WithdrawalMonitor:
@@ -63,7 +74,8 @@ class WithdrawalMonitor:
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
         self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
-        self._dx0: float | None = None  # x offset of the first withdrawal estimate from its prior
+        self._first: list[float] = []  # the first plausible x offsets from the prior (the zero: their median)
+        self._sides: deque[int] = deque(maxlen=VOTES[1])  # -1 closer, +1 further, 0 within, per estimate
 
     def withdrawn(self, s: ForkState) -> float:
         """Odometry travel backwards since the start (m)."""
@@ -120,22 +132,19 @@ class WithdrawalMonitor:
         """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None."""
         p = self.params
         dx = float(est.T_o_pallet[0, 3] - prior_T_o_pallet[0, 3])
-        if self._dx0 is None:
-            # The first estimate around the resting prior sets the zero: registering around a
-            # world-fixed prior and around the fork-carried prediction (the anchor's path)
-            # differ by a few mm along x on a bare deck (measured: -2.8 mm in paper-truck-3).
-            # A first offset beyond twice the drag threshold is not believed as a zero.
-            if -2.0 * p.withdraw_drag_halt <= dx <= p.withdraw_odometry_disagreement:
-                self._dx0 = dx
-                return None
-        else:
-            dx -= self._dx0
-        if dx < -p.withdraw_drag_halt:
+        # A first offset beyond twice the drag threshold is not believed as part of the zero.
+        if len(self._first) < ZERO_ESTIMATES and -2.0 * p.withdraw_drag_halt <= dx <= p.withdraw_odometry_disagreement:
+            self._first.append(dx)
+        dx -= float(np.median(self._first)) if self._first else 0.0
+        self._sides.append(-1 if dx < -p.withdraw_drag_halt else (1 if dx > p.withdraw_odometry_disagreement else 0))
+        # one estimate past twice a threshold is not noise (sigma ~1.5 mm at most): at once
+        need = 1 if dx < -2.0 * p.withdraw_drag_halt or dx > 2.0 * p.withdraw_odometry_disagreement else VOTES[0]
+        if self._sides.count(-1) >= need:
             return (
                 f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it: it follows the fork "
                 "(drag starting) or odometry over-reports"
             )
-        if dx > p.withdraw_odometry_disagreement:
+        if self._sides.count(1) >= need:
             return (
                 f"the pallet is {1000 * dx:.1f} mm further from the truck than odometry puts it: the truck moved more "
                 "than odometry says (odometry frozen or slipping)"

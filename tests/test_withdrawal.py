@@ -1,0 +1,99 @@
+"""The withdrawal's pallet check (``WithdrawalMonitor.check_estimate``) against offset series.
+
+The fault-free series is the one the sweep's false alarm produced (flat-carton on a bed 2.59
+deg down, fast mode, 3.8 mm depth noise, 28.6 Hz, 111 ms tracker latency, seed 951025; the
+x offset of each withdrawal estimate from its prior, in mm, over the first 1.8 s, true drag
+below 1.1 mm): a single first estimate as the zero and a single estimate past 4 mm halted it
+at the third estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from palletrack.config import load_config
+from palletrack.control import ControllerParams
+from palletrack.control.withdrawal import VOTES, WithdrawalMonitor
+from palletrack.kinematics import ForkState, se3
+from palletrack.tracking import TrackingEstimate
+
+PARAMS = ControllerParams.from_config(load_config().controller)
+FAULT_FREE_MM = [2.02, 0.83, -4.91, 0.18, 0.05, -1.41, -0.09, -1.56, 0.31, -1.49, -1.22, 0.07, -1.71, -1.56, 0.06,
+                 -2.99, 0.67, -3.83, -2.29, -0.20]
+
+
+def monitor() -> WithdrawalMonitor:
+    state = ForkState(reach=0.1, fork_height=0.3, tilt=0.0, limit_switch=False, odometry=0.0, stamp=0.0)
+    return WithdrawalMonitor(PARAMS, 1.0, 0.0, state, (np.eye(4), 0.0))
+
+
+def feed(series_m):
+    """Reasons (None or the halt) for estimates offset along x by ``series_m`` from their prior."""
+    m, out = monitor(), []
+    for dx in series_m:
+        est = TrackingEstimate(valid=True, T_o_pallet=se3.translation(dx, 0.0, 0.0))
+        out.append(m.check_estimate(est, np.eye(4)))
+    return out
+
+
+def test_the_sweeps_fault_free_series_does_not_halt():
+    assert feed(np.array(FAULT_FREE_MM) / 1000) == [None] * len(FAULT_FREE_MM)
+
+
+def test_one_noisy_estimate_past_the_threshold_does_not_halt_two_do():
+    d = PARAMS.withdraw_drag_halt
+    assert feed([0.0, 0.0, 0.0, -2 * d, 0.0, 0.0]) == [None] * 6
+    reasons = feed([0.0, 0.0, 0.0, -1.5 * d, 0.0, -1.5 * d])
+    assert reasons[:5] == [None] * 5 and "closer to the truck" in reasons[5]
+
+
+@pytest.mark.parametrize("rate_mm", [1.0, 3.0])
+def test_a_growing_drag_halts_within_the_votes(rate_mm):
+    """The pallet following the fork by ``rate_mm`` per estimate after a noisy zero: it halts
+    at most ``VOTES[0] - 1`` estimates after the first one past the threshold."""
+    rng = np.random.default_rng(0)
+    zero = rng.normal(0.0, 0.0015, 3)
+    drag = -np.arange(1, 40) * rate_mm / 1000
+    series = np.concatenate([zero, drag + rng.normal(0.0, 0.0005, drag.size)])
+    reasons = feed(series)
+    first_past = next(i for i, dx in enumerate(series) if dx - np.median(zero) < -PARAMS.withdraw_drag_halt)
+    halted = next(i for i, r in enumerate(reasons) if r)
+    assert first_past <= halted <= first_past + VOTES[0] - 1
+    assert "follows the fork" in reasons[halted]
+
+
+def test_odometry_that_stops_counting_halts_as_further():
+    """Frozen odometry: the prior stays put while the truck backs away, so the pallet seems
+    to move away by the travel (10 mm per estimate)."""
+    reasons = feed([0.0, 0.001, -0.001] + [0.01 * k for k in range(1, 10)])
+    halted = next(i for i, r in enumerate(reasons) if r)
+    assert halted == 3 + 4 and "odometry frozen or slipping" in reasons[halted]  # 40 mm > 30 mm, twice
+
+
+#: The sweep's run 7 (code at main ac742a4 halted it 0.5 s into the withdrawal, 0.62 mm of true drag).
+SWEEP_RUN_7 = (
+    "controller.mode=fast sim.surface.kind=bed sim.surface.direction=down sim.bed.angle_with_loads_deg=1.6 "
+    "sim.bed.angle_with_pallet_deg=2.59 sim.load.kind=none sim.contact.tine_friction=0.531 "
+    "sim.contact.surface_friction=0.675 sim.initial.pallet_clearance_m=0.052 camera.rate_hz=28.571428571428573 "
+    "sim.camera.noise_sigma_m=0.00378 sim.camera.noise_sigma_fraction=0.00034 sim.camera.invalid_fraction=0.001 "
+    "sim.tracker_latency_s=0.111 sim.sensors.fork_height_noise_m=0.00065 sim.sensors.reach_noise_m=0.00184 "
+    "sim.sensors.tilt_noise_deg=0.0016 sim.sensors.odometry_noise_fraction=0.003 sim.tilt.deadband_deg=0.065 "
+    "sim.tilt.time_constant_s=0.28 sim.lift.time_constant_s=0.39 tracker.num_threads=1 sim.camera.raycast_threads=1 "
+    "sim.camera.backend=renderer"
+).split()
+
+
+@pytest.mark.slow
+def test_the_sweeps_false_alarm_run_withdraws_until_the_pallet_really_moves():
+    """Closed loop, the physics as judge. This pallet does start to slide with the fork (run
+    without the pallet check it ends ``dragged``, 5.3 mm): the check must not halt at the
+    start of the withdrawal, and must halt before the drag limit (measured: halted after
+    0.49 m of withdrawal, 2.4 mm of true drag then, 2.9 mm at the end)."""
+    from palletrack.experiments.runner import run_scenario
+
+    rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=SWEEP_RUN_7).record
+    assert rec.outcome in ("completed", "halted"), (rec.outcome, rec.outcome_reason)
+    assert rec.drag_mm <= 5.0
+    if rec.outcome == "halted":
+        assert "follows the fork" in rec.halt_reason and rec.truck_travel_m > 0.2, (rec.halt_reason, rec.truck_travel_m)
