@@ -161,12 +161,40 @@ def _add_record_arg(p, what: str) -> None:
                    help=f"write {what} as a ROS 2 bag (MCAP, zstd; see docs/record.md)")
 
 
+def cmd_frames(args) -> int:
+    from .record.frames import frames_command
+    from .record.replay import ReplayError
+
+    try:
+        return frames_command(args)
+    except ReplayError as exc:
+        raise CommandError(str(exc)) from exc
+
+
+def _add_topics_arg(p) -> None:
+    p.add_argument("--topics", default=None, metavar="depth=/T,info=/T,state=/T",
+                   help="topic names of a foreign bag (default: what --record writes; docs/record.md)")
+
+
 def _add_replay_parser(sub) -> None:
     p = sub.add_parser("replay", help="re-run the tracker on a recorded bag or an Azure Kinect .mkv; compare")
     _add_config_args(p)
-    p.add_argument("source", type=Path, help="a bag directory or .mcap file (from --record), or a .mkv")
+    p.add_argument("source", type=Path, help="a bag directory or .mcap file (--record's or, with --topics, another's), or a .mkv")
     p.add_argument("--out", type=Path, default=Path("out/replay"))
+    _add_topics_arg(p)
+    p.add_argument("--joints", default=None, metavar="reach=J,fork_height=J,tilt=[-]J",
+                   help="a sensor_msgs/JointState truck state: the joint of each ForkState field")
+    p.add_argument("--fresh", action="store_true",
+                   help="track every frame with the states interpolated at its stamp, ignoring the recorded calls")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("frames", help="list a bag's or .mkv's depth frames; --ply writes one unprojected")
+    _add_config_args(p)
+    p.add_argument("source", type=Path, help="a bag directory or .mcap file, or an Azure Kinect .mkv")
+    _add_topics_arg(p)
+    p.add_argument("--ply", type=Path, default=None, metavar="OUT", help="write frame --frame as a PLY point cloud")
+    p.add_argument("--frame", type=int, default=0, metavar="N", help="which frame --ply writes (default 0; -1: the last)")
+    p.set_defaults(func=cmd_frames)
 # --- end record / replay ---------------------------------------------------------------
 
 

@@ -59,10 +59,11 @@ def depth_mm(z_m: np.ndarray) -> np.ndarray:
 class BagWriter:
     """A ROS 2 bag (rosbag2 metadata version 9, MCAP storage, zstd) with palletrack's topics.
 
-    ``path`` must not exist (rosbags' rule); ``compress=False`` writes uncompressed chunks.
+    ``path`` must not exist (rosbags' rule); ``compress=False`` writes uncompressed chunks;
+    ``topics``: ``{topic: msgtype}`` instead of :data:`TOPICS` (e.g. another system's names).
     """
 
-    def __init__(self, path: Path | str, compress: bool = True):
+    def __init__(self, path: Path | str, compress: bool = True, topics: dict[str, str] | None = None):
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         self.path = Path(path)
@@ -74,10 +75,12 @@ class BagWriter:
         if compress:
             self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._w.open()
-        self._conn = {topic: self._w.add_connection(topic, t, typestore=self.ts) for topic, t in TOPICS.items()}
+        self.topics = dict(TOPICS if topics is None else topics)
+        self._conn = {topic: self._w.add_connection(topic, t, typestore=self.ts) for topic, t in self.topics.items()}
 
     def write(self, topic: str, t: float, msg) -> None:
-        self._w.write(self._conn[topic], stamp_ns(t), self.ts.serialize_cdr(msg, TOPICS[topic]))
+        """``msg`` on ``topic`` with log time ``t`` (s)."""
+        self._w.write(self._conn[topic], stamp_ns(t), self.ts.serialize_cdr(msg, self.topics[topic]))
 
     def close(self) -> None:
         self._w.close()

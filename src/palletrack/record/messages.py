@@ -132,13 +132,14 @@ class Messages:
             data=depth.view(np.uint8).reshape(-1),
         )
 
-    def camera_info(self, t: float, intr, frame_id: str = "camera"):
+    def camera_info(self, t: float, intr, frame_id: str = "camera", distortion_model: str = "plumb_bob", d=(0.0,) * 5):
+        """A pinhole's CameraInfo; ``d``: the distortion coefficients of ``distortion_model``."""
         K = np.array([intr.fx, 0, intr.cx, 0, intr.fy, intr.cy, 0, 0, 1], dtype=np.float64)
         P = np.array([intr.fx, 0, intr.cx, 0, 0, intr.fy, intr.cy, 0, 0, 0, 1, 0], dtype=np.float64)
         RoI = self.T["sensor_msgs/msg/RegionOfInterest"]
         return self.T["sensor_msgs/msg/CameraInfo"](
-            header=self.header(t, frame_id), height=intr.height, width=intr.width, distortion_model="plumb_bob",
-            d=np.zeros(5), k=K, r=np.eye(3).reshape(9), p=P, binning_x=0, binning_y=0,
+            header=self.header(t, frame_id), height=intr.height, width=intr.width, distortion_model=distortion_model,
+            d=np.asarray(d, dtype=np.float64), k=K, r=np.eye(3).reshape(9), p=P, binning_x=0, binning_y=0,
             roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
         )
 
@@ -172,13 +173,3 @@ class Messages:
     def string(self, text: str):
         return self.T["std_msgs/msg/String"](data=text)
 
-
-def image_to_array(msg) -> np.ndarray:
-    """A ``sensor_msgs/Image`` 16UC1/mono16 or 32FC1 to an (H, W) array (uint16 or float32)."""
-    dtypes = {"16UC1": np.uint16, "mono16": np.uint16, "32FC1": np.float32}
-    if msg.encoding not in dtypes:
-        raise ValueError(f"depth image encoding {msg.encoding!r} not supported (16UC1, mono16, 32FC1)")
-    dt = np.dtype(dtypes[msg.encoding]).newbyteorder(">" if msg.is_bigendian else "<")
-    row = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8).reshape(msg.height, msg.step)
-    a = row[:, : msg.width * dt.itemsize].copy().view(dt).reshape(msg.height, msg.width)
-    return a.astype(dt.newbyteorder("="), copy=False)
