@@ -102,3 +102,65 @@ def test_replay_of_the_mkv_reports_frames_noise_and_the_tracker_front_end(tmp_pa
     assert (frame["depth_min_mm"], frame["depth_max_mm"]) == (165, 3690)
     assert frame["tracker"].startswith(("started:", "tracking could not start:"))
     assert "median patch std" in capsys.readouterr().out
+
+
+def test_ray_noise_recovers_a_known_depth_noise_on_a_slanted_plane():
+    from palletrack.config import load_config
+    from palletrack.kinematics import make_camera
+    from palletrack.record.noise import ray_noise
+
+    rays = make_camera(load_config()).pixel_rays
+    rng = np.random.default_rng(0)
+    n = np.array([0.0, -0.5, -1.0]) / np.linalg.norm([0.0, -0.5, -1.0])  # a floor-like plane seen obliquely
+    for d0, sigma_of_z in ((1.2, lambda z: 0.002 + 0.0 * z), (2.0, lambda z: 0.0009 * z)):
+        z = -d0 / (rays @ n)  # planar depth of the plane n . p + d0 = 0
+        z = np.where((z > 0.5) & (z < 3.0), z, np.nan)
+        noisy = np.round((z + sigma_of_z(z) * rng.standard_normal(z.shape)) * 1e3) * 1e-3  # 1 mm quantisation
+        for b in ray_noise(rays * noisy[..., None]):
+            if b["patches"] >= 30:
+                expected = sigma_of_z((b["lo"] + b["hi"]) / 2) * 1e3
+                assert b["depth_sigma_mm"] == pytest.approx(expected, rel=0.12), b
+
+
+def test_the_simulated_noise_is_pessimistic_and_the_preset_matches_the_real_sensor(recording, rays):
+    from palletrack.config import load_config
+    from palletrack.record.noise import model_sigma, ray_noise
+
+    preset = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "k4a-noise.yaml"
+    bins = ray_noise(recording[1][0].points(rays))
+    assert [b["lo"] for b in bins] == [0.5, 1.0, 1.5, 2.0]
+    default, matched = load_config().sim.camera, load_config(preset).sim.camera
+    assert matched.nfov_mask and not default.nfov_mask
+    for b in bins:
+        z = (b["lo"] + b["hi"]) / 2
+        assert model_sigma(default, z) * 1e3 > 1.5 * b["depth_sigma_mm"], b  # the default: 1.7x-3.8x too noisy
+        assert model_sigma(matched, z) * 1e3 == pytest.approx(b["depth_sigma_mm"], rel=0.2), b
+
+
+def test_the_nfov_hexagon_bounds_the_real_valid_pixels(recording, rays):
+    pytest.importorskip("mujoco", reason="the hexagon lives in palletrack.sim")
+    from palletrack.sim.camera import in_nfov_hexagon
+
+    d = recording[1][0].depth_mm
+    ok = np.isfinite(rays[..., 0])
+    inside = np.zeros(d.shape, dtype=bool)
+    inside[ok] = in_nfov_hexagon(rays[ok])
+    valid = (d > 0) & ok
+    assert np.mean(inside[valid]) > 0.998  # the valid pixels lie inside it
+    assert np.mean(d[ok & ~inside] == 0) > 0.995  # and what lies outside is invalid
+    assert 0.15 < 1 - inside.mean() < 0.25  # it removes the corners: 23.5 % of this frame is zero
+
+
+@pytest.mark.slow
+def test_the_simulator_with_the_preset_drops_the_pixels_outside_the_hexagon():
+    pytest.importorskip("mujoco", reason="the sim extra is not installed")
+    from palletrack.config import load_config
+    from palletrack.sim import UnloadEnv
+    from palletrack.sim.camera import in_nfov_hexagon
+
+    preset = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "k4a-noise.yaml"
+    with UnloadEnv(load_config(preset), "flat-carton") as env:
+        obs = env.reset()
+        valid = np.isfinite(obs.frame.points_C[..., 2])
+        inside = in_nfov_hexagon(env.intrinsics.pixel_rays)
+    assert not valid[~inside].any() and valid[inside].mean() > 0.5

@@ -235,7 +235,10 @@ class CameraSimConfig(ConfigModel):
 
     Depth noise is Gaussian along the ray with sigma = ``noise_sigma_m`` +
     ``noise_sigma_fraction`` * depth; ``invalid_fraction`` of the pixels are dropped at
-    random; pixels outside ``camera.depth_range_m`` or hitting nothing are invalid (NaN).
+    random; pixels outside ``camera.depth_range_m`` or hitting nothing are invalid (NaN);
+    ``nfov_mask``: pixels outside the Azure Kinect's hexagonal NFOV illumination are invalid
+    too (:data:`palletrack.sim.camera.NFOV_HEXAGON`). ``configs/k4a-noise.yaml`` is the preset
+    measured on a real recording (docs/record.md).
     ``backend``: ``renderer`` (OpenGL depth, EGL headless), ``raycast`` (mj_multiRay, no GL)
     or ``auto`` (renderer, falling back to ray casting when no GL context can be made).
     """
@@ -245,6 +248,7 @@ class CameraSimConfig(ConfigModel):
     noise_sigma_m: float = NonNegFloat
     noise_sigma_fraction: float = NonNegFloat
     invalid_fraction: float = Field(ge=0.0, lt=1.0)
+    nfov_mask: bool
 
 
 class TruckSensorConfig(ConfigModel):

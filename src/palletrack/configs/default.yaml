@@ -216,6 +216,7 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     noise_sigma_m: 0.0015       # depth noise sigma = 1.5 mm + 0.1 % of depth
     noise_sigma_fraction: 0.001
     invalid_fraction: 0.002     # pixels dropped at random
+    nfov_mask: false            # true: pixels outside the NFOV hexagon invalid (configs/k4a-noise.yaml)
   sensors:
     fork_height_noise_m: 0.0005
     reach_noise_m: 0.0005

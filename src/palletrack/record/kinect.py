@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .noise import fit_linear_sigma, model_sigma, patch_noise, ray_noise
+
 __all__ = ["KinectError", "K4aDepthCamera", "DepthFrame", "read_mkv", "patch_noise", "replay_mkv"]
 
 _NFOV_OFFSET = (192, 180)  # NFOV unbinned 640x576 window in the 1024x1024 sensor
@@ -171,28 +173,6 @@ def read_mkv(path: Path | str, max_frames: int | None = None) -> tuple[K4aDepthC
     return camera, frames
 
 
-def patch_noise(points: np.ndarray, patch: int = 11, bins_m=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5)) -> list[dict]:
-    """Per-pixel noise by distance: a plane fitted to each fully valid ``patch`` x ``patch``
-    block, the RMS of its residuals along the normal; the median of those per distance bin.
-
-    Returns one dict per bin with a patch: ``lo``, ``hi`` (m), ``patches``, ``median_std_mm``.
-    """
-    H, W, _ = points.shape
-    h, w = H // patch, W // patch
-    blocks = points[: h * patch, : w * patch].reshape(h, patch, w, patch, 3).transpose(0, 2, 1, 3, 4).reshape(-1, patch * patch, 3)
-    blocks = blocks[np.all(np.isfinite(blocks), axis=(1, 2))]
-    centred = blocks - blocks.mean(axis=1, keepdims=True)
-    # smallest singular value / sqrt(n) = RMS distance to the best plane
-    s = np.linalg.svd(centred, compute_uv=False)[:, -1] / math.sqrt(patch * patch)
-    dist = np.linalg.norm(blocks.mean(axis=1), axis=1)
-    out = []
-    for lo, hi in zip(bins_m[:-1], bins_m[1:]):
-        sel = (dist >= lo) & (dist < hi)
-        if np.any(sel):
-            out.append({"lo": lo, "hi": hi, "patches": int(sel.sum()), "median_std_mm": float(np.median(s[sel]) * 1e3)})
-    return out
-
-
 def replay_mkv(path: Path | str, out: Path, args) -> int:
     """``palletrack replay file.mkv``: the frames, their unprojection, the noise by distance,
     and the tracker's front end (its start) on each frame at a nominal fork state.
@@ -226,15 +206,26 @@ def replay_mkv(path: Path | str, out: Path, args) -> int:
         except ValueError as exc:
             front = f"tracking could not start: {exc}"
         valid = f.depth_mm[f.depth_mm > 0]
+        by_depth = ray_noise(pts)
+        for b in by_depth:
+            b["sim_sigma_mm"] = float(model_sigma(cfg.sim.camera, (b["lo"] + b["hi"]) / 2) * 1e3)
+        a, k = fit_linear_sigma(by_depth)
         rows.append({"index": f.index, "stamp_s": f.stamp, "size": [camera.width, camera.height],
                      "valid_share": round(f.valid_share, 4), "depth_min_mm": int(valid.min()),
                      "depth_max_mm": int(valid.max()), "depth_median_mm": float(np.median(valid)),
-                     "noise_by_distance": patch_noise(pts), "tracker": front})
+                     "noise_by_distance": patch_noise(pts), "noise_by_depth": by_depth,
+                     "fit": {"noise_sigma_m": a, "noise_sigma_fraction": k}, "tracker": front})
     (out / "kinect.json").write_text(json.dumps({"source": str(path), "camera": camera.__dict__, "frames": rows}, indent=2) + "\n")
     for r in rows:
         print(f"frame {r['index']} t={r['stamp_s']:.3f} s {r['size'][0]}x{r['size'][1]} valid {100 * r['valid_share']:.1f} % "
               f"depth {r['depth_min_mm']}-{r['depth_max_mm']} mm; {r['tracker']}")
         for b in r["noise_by_distance"]:
             print(f"  {b['lo']:.1f}-{b['hi']:.1f} m: median patch std {b['median_std_mm']:.2f} mm ({b['patches']} patches)")
+        print("  by planar depth: depth noise sigma (the simulator's quantity) measured vs the config's sim.camera")
+        for b in r["noise_by_depth"]:
+            print(f"  z {b['lo']:.1f}-{b['hi']:.1f} m: {b['depth_sigma_mm']:.2f} mm measured, {b['sim_sigma_mm']:.2f} mm "
+                  f"simulated (x{b['sim_sigma_mm'] / b['depth_sigma_mm']:.1f}; {b['patches']} patches)")
+        fit = r["fit"]
+        print(f"  fit: sim.camera.noise_sigma_m={fit['noise_sigma_m']:.5f} noise_sigma_fraction={fit['noise_sigma_fraction']:.5f}")
     print(f"wrote {out / 'kinect.json'}")
     return 0

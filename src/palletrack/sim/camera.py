@@ -26,7 +26,25 @@ from .gl import platform_note
 from .mjcf import GROUP_SCENE, GROUP_TINES
 from .names import require_id
 
-__all__ = ["DepthCamera", "available_backend"]
+__all__ = ["DepthCamera", "available_backend", "NFOV_HEXAGON", "in_nfov_hexagon"]
+
+#: The Azure Kinect's NFOV unbinned valid region, a hexagon in normalised image coordinates
+#: (x, y of the rays scaled to z = 1; y down), vertices in order. Its four slanted edges
+#: are the convex hull of the valid pixels of the real recording
+#: ``shared/data/real/k4a_recording.mkv`` (undistorted with its factory calibration); the
+#: flat top and bottom lie outside the image (y = -1.2, 0.8). Tested in test_record_kinect.py.
+NFOV_HEXAGON = ((-0.319, -1.2), (-0.826, -0.104), (-0.233, 0.8), (0.234, 0.8), (0.801, -0.098), (0.311, -1.2))
+
+
+def in_nfov_hexagon(rays: np.ndarray) -> np.ndarray:
+    """Mask of (..., 3) rays (any scale, z > 0) inside :data:`NFOV_HEXAGON`."""
+    x, y = rays[..., 0] / rays[..., 2], rays[..., 1] / rays[..., 2]
+    inside = np.ones(x.shape, dtype=bool)
+    v = np.asarray(NFOV_HEXAGON)
+    for (x0, y0), (x1, y1) in zip(v, np.roll(v, -1, axis=0)):
+        with np.errstate(invalid="ignore"):
+            inside &= (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) <= 0  # the inner side of each edge
+    return inside
 
 _GEOMGROUP = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
 _GEOMGROUP[[GROUP_SCENE, GROUP_TINES]] = 1
@@ -75,6 +93,7 @@ class DepthCamera:
     backend : ``"renderer"``, ``"raycast"`` or ``"auto"`` (renderer if GL works)
     noise_sigma_m, noise_sigma_fraction : depth noise sigma = a + b * depth (m)
     invalid_fraction : share of pixels dropped at random
+    nfov_mask : pixels outside :data:`NFOV_HEXAGON` are invalid
     raycast_threads : threads sharing the rays of the ``raycast`` backend
     """
 
@@ -88,6 +107,7 @@ class DepthCamera:
         noise_sigma_fraction: float = 0.0,
         invalid_fraction: float = 0.0,
         raycast_threads: int = 1,
+        nfov_mask: bool = False,
     ):
         self.model, self.data, self.intrinsics = model, data, intrinsics
         self.noise_sigma_m = noise_sigma_m
@@ -121,6 +141,7 @@ class DepthCamera:
             self._scene_option = opt
         self._rays_C = np.ascontiguousarray(intrinsics.pixel_rays.reshape(-1, 3))
         self._rays_C32 = intrinsics.pixel_rays.astype(np.float32)
+        self._mask = in_nfov_hexagon(intrinsics.pixel_rays) if nfov_mask else None
         n = self._rays_C.shape[0]
         self._geomid = np.empty(n, dtype=np.int32)
         self._dist = np.empty(n, dtype=np.float64)
@@ -186,6 +207,8 @@ class DepthCamera:
         intr = self.intrinsics
         z = self.depth(backend)
         valid = (z >= intr.min_depth) & (z <= intr.max_depth)
+        if self._mask is not None:
+            valid &= self._mask
         z32 = z.astype(np.float32)
         if rng is not None:
             sigma = np.float32(self.noise_sigma_m) + np.float32(self.noise_sigma_fraction) * z32

@@ -116,6 +116,7 @@ class UnloadEnv:
                 noise_sigma_m=cam.noise_sigma_m,
                 noise_sigma_fraction=cam.noise_sigma_fraction,
                 invalid_fraction=cam.invalid_fraction,
+                nfov_mask=cam.nfov_mask,
                 raycast_threads=cam.raycast_threads,
             )
             self.feed = CameraFeed(self.camera, s.faults)
