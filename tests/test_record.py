@@ -144,6 +144,48 @@ def test_replay_with_another_setting_runs_and_reports(recorded, tmp_path):
     assert "replayed" in report.table()
 
 
+def test_replay_from_the_millimetre_image_is_close_not_identical(recorded, tmp_path):
+    from palletrack.record.source import TopicMap
+
+    path, _, _ = recorded
+    s = replay_bag(path, workdir=tmp_path, topics=TopicMap.parse("depth=/camera/depth/image_raw")).summary()
+    assert s["mode"] == "recorded calls" and s["validity_differs"] == 0
+    assert 0 < s["max_abs_diff_relative_tilt_deg"] < 0.02 and s["max_abs_diff_height_offset_m"] < 1e-3, s
+
+
+def test_fresh_replay_gives_the_tracker_the_state_the_controller_interpolated(recorded, tmp_path):
+    """Frames mode: StateHistory over /truck/state, fed what had arrived with each frame,
+    gives the tracker the very state the controller gave it (recorded with each call)."""
+    from palletrack.record.source import RecordedBag, stamp_s, truck_state
+
+    path, _, _ = recorded
+    report = replay_bag(path, workdir=tmp_path, fresh=True)
+    assert report.mode == "frames" and report.starts == 1 and len(report.rows) >= 12
+    calls = {round(stamp_s(c), 9): truck_state(c.state) for _, c in RecordedBag(path, {"/palletrack/estimate"}).topics["/palletrack/estimate"]}
+    matched = [(r, calls[round(r.stamp, 9)]) for r in report.rows if round(r.stamp, 9) in calls]
+    assert len(matched) >= 12
+    for row, st in matched:
+        assert (row.state_tilt, row.state_fork_height, row.state_reach) == pytest.approx((st.tilt, st.fork_height, st.reach), abs=1e-12)
+
+
+def test_replay_command_with_another_setting_writes_the_error_table_and_a_plot(recorded, tmp_path, capsys):
+    from palletrack.cli import main
+
+    path, _, _ = recorded
+    out = tmp_path / "out"
+    assert main(["replay", str(path), "--out", str(out), "--set", "tracker.num_measured_points=800"]) == 0
+    text = capsys.readouterr().out
+    assert "tilt RMS°" in text and "height RMS mm" in text and "identical: False" in text
+    rec = [line for line in text.splitlines() if line.startswith(("recorded", "replayed"))]
+    assert len(rec) == 2 and all(len(line.split()) == 6 for line in rec), rec
+    png = (out / "replay.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    import json
+
+    summary = json.loads((out / "replay.json").read_text())["summary"]
+    assert summary["error_replayed"]["n"] > 0 and summary["overrides"] == ["tracker.num_measured_points=800"]
+
+
 def test_a_bag_without_depth_is_a_one_line_error(tmp_path):
     path = tmp_path / "nodepth"
     with BagWriter(path) as bag:
@@ -153,7 +195,8 @@ def test_a_bag_without_depth_is_a_one_line_error(tmp_path):
     with pytest.raises(ReplayError) as err:
         replay_bag(path, workdir=tmp_path)
     text = str(err.value)
-    assert "\n" not in text and "/palletrack/estimate" in text and "topics present" in text
+    assert "\n" not in text and "no messages on /camera/depth/image_raw" in text
+    assert "topics present: /palletrack/config, /palletrack/phase" in text
 
 
 def test_a_directory_that_is_no_bag_is_an_error(tmp_path):

@@ -8,7 +8,7 @@ Two modes (:func:`replay_bag`):
   calls, in the same order, on a tracker built from the recorded effective config (or
   ``--config``) with ``--set`` on top: with identical settings every estimate is identical
   (bit for bit, tested); with others the table says what they would have done on this run.
-- **frames** (a foreign bag, ``--topics`` given, or ``fresh=True``): every depth frame in
+- **frames** (a bag without recorded calls, e.g. another system's, or ``fresh=True``): every depth frame in
   turn, the fork state at the frame's stamp interpolated by
   :class:`~palletrack.control.history.StateHistory` (the controller's) from the states
   logged up to the frame's arrival; the tracker starts on the first frame it can and updates
@@ -59,13 +59,11 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
     wanted = {_ESTIMATE, _CONFIG, _TRUTH, topics.info, topics.state, "/camera/depth/image_raw",
               "/camera/depth/image_float", *([topics.depth] if topics.depth else [])}
     bag = RecordedBag(path, wanted)
+    frames = bag.frames(topics)
     cfg = _config(bag, cfg, overrides, workdir)
     unproject = bag.unprojector(topics, cfg)
-    frames = bag.frames(topics)
     truth = {stamp_ns(stamp_s(m)): m for _, m in bag.topics.get(_TRUTH, [])}
-    recorded_calls = not (fresh or topics.explicit) and _ESTIMATE in bag.topics
-    if not recorded_calls and not (fresh or topics.explicit):
-        bag.need(_ESTIMATE, "the recorded tracker calls; replay a foreign bag with --topics")
+    recorded_calls = not fresh and _ESTIMATE in bag.topics
     report = ReplayReport(str(bag.path), list(overrides), 0, "recorded calls" if recorded_calls else "frames")
     tracker = make_tracker(cfg)
     if recorded_calls:

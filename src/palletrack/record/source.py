@@ -55,7 +55,6 @@ class TopicMap:
     depth: str | None = None
     info: str = "/camera/depth/camera_info"
     state: str = "/truck/state"
-    explicit: bool = False  # given by the user (a foreign bag)
 
     @classmethod
     def parse(cls, text: str | None) -> "TopicMap":
@@ -69,7 +68,7 @@ class TopicMap:
         bad = [v for v in pairs.values() if not v.startswith("/")]
         if bad:
             raise ReplayError(f"--topics: topic names start with '/': {', '.join(bad)}")
-        return cls(explicit=True, **pairs)
+        return cls(**pairs)
 
 
 _FIELDS = ("reach", "fork_height", "tilt", "limit_switch", "odometry")
@@ -146,7 +145,7 @@ class RecordedBag:
         self.topics: dict[str, list] = {}
         try:
             with Reader(self.path) as reader:
-                self.present = {c.topic: c.msgtype for c in reader.connections}
+                self.present = {c.topic: c.msgtype for c in reader.connections if c.msgcount > 0}
                 conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
                 for conn, t_ns, raw in reader.messages(connections=conns):
                     msg = self.ts.deserialize_cdr(raw, conn.msgtype)
