@@ -112,7 +112,8 @@ def test_without_the_mapping_a_foreign_bag_is_a_one_line_error_listing_its_topic
     with pytest.raises(ReplayError) as err:
         replay_bag(path, load_config(), workdir=tmp_path, topics=TopicMap.parse(f"depth={DEPTH},info={INFO}"))
     text = str(err.value)
-    assert "\n" not in text and "/truck/state" in text and JOINTS in text and "/k4a/imu" in text
+    assert "\n" not in text and "/truck/state" in text and JOINTS in text
+    assert "/k4a/imu" not in text  # a connection without messages is not "present"
     with pytest.raises(ReplayError, match="no joint 'reach' for reach .*mast_reach"):
         replay_bag(path, load_config(), workdir=tmp_path, topics=TopicMap.parse(TOPICS))
 

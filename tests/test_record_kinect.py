@@ -164,3 +164,24 @@ def test_the_simulator_with_the_preset_drops_the_pixels_outside_the_hexagon():
         valid = np.isfinite(obs.frame.points_C[..., 2])
         inside = in_nfov_hexagon(env.intrinsics.pixel_rays)
     assert not valid[~inside].any() and valid[inside].mean() > 0.5
+
+
+def test_frames_lists_the_recording_and_writes_the_unprojected_frame_as_ply(recording, rays, tmp_path, capsys):
+    from palletrack.cli import main
+
+    ply = tmp_path / "k4a.ply"
+    assert main(["frames", str(MKV), "--ply", str(ply)]) == 0
+    out = capsys.readouterr().out
+    assert "1 frame(s)" in out and "640x576" in out and "valid  76.5 %" in out and "0.165-3.690 m" in out
+    header, _, body = ply.read_bytes().partition(b"end_header\n")
+    assert header.startswith(b"ply\nformat binary_little_endian 1.0\n")
+    n = int(header.split(b"element vertex ")[1].split(b"\n")[0])
+    pts = np.frombuffer(body, dtype="<f4").reshape(n, 3)
+    d = recording[1][0].depth_mm
+    assert n == np.count_nonzero((d > 0) & np.isfinite(rays[..., 0]))
+    # planar depth: z is the pixel's millimetres; the table and walls lie on planes (above)
+    assert (pts[:, 2].min(), pts[:, 2].max()) == pytest.approx((0.165, 3.690), abs=1e-6)
+    with pytest.raises(SystemExit):
+        main(["frames"])
+    assert main(["frames", str(MKV), "--ply", str(ply), "--frame", "3"]) == 2
+    assert "--frame 3: the source has 1 frame(s)" in capsys.readouterr().err

@@ -101,7 +101,7 @@ def frames_command(args) -> int:
     else:
         infos, cloud = _bag(source, TopicMap.parse(args.topics), want, load_config(args.config, args.overrides))
     print(f"{source}: {len(infos)} frame(s)")
-    print(f"{'frame':>5} {'stamp':>12}  size     valid share  depth")
+    print(f"{'frame':>5} {'stamp':>12}")
     for f in infos:
         print(f.line())
     if cloud is not None:

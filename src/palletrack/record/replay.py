@@ -12,7 +12,10 @@ Two modes (:func:`replay_bag`):
   turn, the fork state at the frame's stamp interpolated by
   :class:`~palletrack.control.history.StateHistory` (the controller's) from the states
   logged up to the frame's arrival; the tracker starts on the first frame it can and updates
-  on every later one (no withdrawal prior).
+  on every later one. No phase is known, so the prior follows the limit switch: while it
+  reads on (the load on the heel) none (the pallet moves with the fork); once off, the
+  pallet rests on the surface, fixed in the world, and its last valid estimate, moved by the
+  odometry since, is the prior (the withdrawal's prediction).
 
 Frames are unprojected with the bag's camera info (:meth:`.source.RecordedBag.unprojector`).
 """
@@ -116,8 +119,10 @@ def _replay_calls(bag, frames, unproject, tracker, truth, report) -> None:
 
 def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float) -> None:
     from ..control.history import StateHistory
+    from ..kinematics import se3
 
     history = StateHistory(history_s)
+    anchor = None  # (T_o_pallet, odometry) of the last valid estimate with the limit switch off
     recorded = {stamp_ns(stamp_s(c)): c for _, c in bag.topics.get(_ESTIMATE, []) if c.call == "update"}
     states = sorted(states, key=lambda ts: ts[0])
     i = 0
@@ -141,7 +146,12 @@ def _replay_frames(bag, frames, states, unproject, tracker, truth, report, histo
             except ValueError as exc:
                 report.start_errors.append(f"{t:.3f} s: {exc}")
             continue
-        est = tracker.update(points, state)
+        prior = None
+        if not state.limit_switch and anchor is not None:  # the load rests off the fork: world-fixed
+            T_o_pallet, odo = anchor  # as WithdrawalMonitor.prior: o moves by the odometry since
+            prior = se3.translation(-(state.odometry - odo), 0.0, 0.0) @ T_o_pallet
+        est = tracker.update(points, state, prior_T_o_pallet=prior)
+        anchor = None if state.limit_switch else ((est.T_o_pallet, state.odometry) if est.valid else anchor)
         report.rows.append(_row(key, est, state, truth, recorded=recorded.get(key)))
 
 

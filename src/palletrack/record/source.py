@@ -80,9 +80,11 @@ class JointMap:
 
     ``--joints reach=reach_joint,fork_height=lift_joint,tilt=-mast_tilt``: ``position`` of the
     named joint, in SI units as ROS has them (prismatic m, revolute rad); a leading ``-``
-    negates it (palletrack's tilt is a rotation about the truck's left axis, positive lowers the tips). ``reach``, ``fork_height`` and ``tilt``
-    are required; ``limit_switch`` (``position > 0.5``) and ``odometry`` are optional (False,
-    0.0 without). Unmapped fields default to a joint of the field's own name.
+    negates it (palletrack's tilt is a rotation about the truck's left axis, positive lowers
+    the tips). ``reach``, ``fork_height`` and ``tilt`` are required; ``limit_switch``
+    (``position > 0.5``) and ``odometry`` are optional: without them the load counts as
+    carried (switch on) and the chassis as standing (0.0). Unmapped fields default to a
+    joint of the field's own name.
     """
 
     names: dict[str, str] = field(default_factory=lambda: {f: f for f in _FIELDS})
@@ -112,7 +114,7 @@ class JointMap:
 
         ls, odo = get("limit_switch", False), get("odometry", False)
         return ForkState(reach=get("reach", True), fork_height=get("fork_height", True), tilt=get("tilt", True),
-                         limit_switch=bool(ls is not None and ls > 0.5), odometry=0.0 if odo is None else odo,
+                         limit_switch=bool(ls is None or ls > 0.5), odometry=0.0 if odo is None else odo,
                          stamp=Messages.seconds(msg.header))
 
 
