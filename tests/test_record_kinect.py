@@ -185,3 +185,16 @@ def test_frames_lists_the_recording_and_writes_the_unprojected_frame_as_ply(reco
         main(["frames"])
     assert main(["frames", str(MKV), "--ply", str(ply), "--frame", "3"]) == 2
     assert "--frame 3: the source has 1 frame(s)" in capsys.readouterr().err
+
+
+def test_a_camera_info_with_the_factory_lens_unprojects_like_the_mkv_reader(recording, rays):
+    """A foreign bag's rational_polynomial CameraInfo goes through deploy's Unprojector
+    (fixed-point inverse); the .mkv reader has its own Newton inverse: they must agree."""
+    from palletrack.deploy.camera import Unprojector
+    from palletrack.kinematics import CameraIntrinsics
+
+    cam = recording[0]
+    intr = CameraIntrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, 0.5, 3.86)
+    u = Unprojector(intr, "rational_polynomial", tuple(cam.opencv_dist))
+    ok = np.isfinite(rays[..., 0])
+    assert np.max(np.abs(u.rays[..., :2][ok] - rays[..., :2][ok])) < 1e-6  # float32 rays

@@ -74,8 +74,7 @@ def _mkv(source: Path, want: int | None):
 
 
 def _bag(source: Path, topics: TopicMap, want: int | None, cfg):
-    bag = RecordedBag(source, {topics.info, "/camera/depth/image_raw", "/camera/depth/image_float",
-                               *([topics.depth] if topics.depth else [])})
+    bag = RecordedBag(source, {topics.info}, topics)
     frames = bag.frames(topics)
     depths = [depth_m(img) for _, img in frames]
     infos = [frame_info(i, stamp_s(img), z) for i, ((_, img), z) in enumerate(zip(frames, depths))]

@@ -59,9 +59,7 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
     from ..tracking import make_tracker
 
     topics = topics or TopicMap()
-    wanted = {_ESTIMATE, _CONFIG, _TRUTH, topics.info, topics.state, "/camera/depth/image_raw",
-              "/camera/depth/image_float", *([topics.depth] if topics.depth else [])}
-    bag = RecordedBag(path, wanted)
+    bag = RecordedBag(path, {_ESTIMATE, _CONFIG, _TRUTH, topics.info, topics.state}, topics)
     frames = bag.frames(topics)
     cfg = _config(bag, cfg, overrides, workdir)
     unproject = bag.unprojector(topics, cfg)

@@ -138,7 +138,8 @@ def _bag_dir(path: Path) -> Path:
 class RecordedBag:
     """The messages of a bag, by topic, deserialized: ``topics[name] -> [(log_ns, msg)]``."""
 
-    def __init__(self, path: Path | str, wanted: set[str] | None = None):
+    def __init__(self, path: Path | str, wanted: set[str] | None = None, topics: TopicMap | None = None):
+        """``wanted``: the topics to read (None: all); ``topics``: read its depth topic too."""
         from rosbags.rosbag2 import Reader
         from rosbags.rosbag2.errors import ReaderError
 
@@ -148,6 +149,8 @@ class RecordedBag:
         try:
             with Reader(self.path) as reader:
                 self.present = {c.topic: c.msgtype for c in reader.connections if c.msgcount > 0}
+                if wanted is not None and topics is not None:
+                    wanted = {*wanted, self.depth_topic(topics)}
                 conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
                 for conn, t_ns, raw in reader.messages(connections=conns):
                     msg = self.ts.deserialize_cdr(raw, conn.msgtype)
@@ -168,7 +171,7 @@ class RecordedBag:
     def depth_topic(self, topics: TopicMap) -> str:
         if topics.depth is not None:
             return topics.depth
-        return FRAME_FLOAT_TOPIC if FRAME_FLOAT_TOPIC in self.topics else "/camera/depth/image_raw"
+        return FRAME_FLOAT_TOPIC if FRAME_FLOAT_TOPIC in self.present else "/camera/depth/image_raw"
 
     def frames(self, topics: TopicMap) -> list:
         """``[(log_ns, Image)]`` of the depth topic, in log order."""
