@@ -92,8 +92,23 @@ def test_the_sweeps_false_alarm_run_withdraws_until_the_pallet_really_moves():
     0.49 m of withdrawal, 2.4 mm of true drag then, 2.9 mm at the end)."""
     from palletrack.experiments.runner import run_scenario
 
-    rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=SWEEP_RUN_7).record
+    # the landing speed of code ac742a4, with which the tines bear on the pocket and the
+    # pallet slides with the fork (the default is slower now: the test below)
+    sets = [*SWEEP_RUN_7, "controller.fast.contact_speed_max_m_s=0.10"]
+    rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=sets).record
     assert rec.outcome in ("completed", "halted"), (rec.outcome, rec.outcome_reason)
     assert rec.drag_mm <= 5.0
     if rec.outcome == "halted":
         assert "follows the fork" in rec.halt_reason and rec.truck_travel_m > 0.2, (rec.halt_reason, rec.truck_travel_m)
+
+
+@pytest.mark.slow
+def test_the_sweeps_run_7_lands_slowly_enough_to_withdraw_without_drag():
+    """Fast mode lands at the paper's speed near contact (``fast.contact_speed_max_m_s``):
+    the lift's lag then carries the fork only ~20 mm past the release and the tines stay
+    clear of the pocket, so the same run completes (measured: drag 0.0 mm, 12.2 s)."""
+    from palletrack.experiments.runner import run_scenario
+
+    rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=SWEEP_RUN_7).record
+    assert rec.outcome == "completed", (rec.outcome, rec.outcome_reason)
+    assert rec.drag_mm < 1.0

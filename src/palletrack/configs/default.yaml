@@ -109,7 +109,9 @@ controller:
     withdraw_slow_distance_m: 0.05  # withdrawn at withdraw_speed_m_s first: a drag starts there
     pretilt: true               # tilt the fork to the measured surface during the descent
     surface_max_age_s: 0.3      # an older surface measurement is not used
-    contact_speed_max_m_s: 0.10 # near contact: lower_speed_m_s x (tracking Hz / 5 Hz), at most this
+    contact_speed_max_m_s: 0.05 # near contact: lower_speed_m_s x (tracking Hz / 5 Hz), at most this;
+                                # the lift's lag carries the fork on by speed x lag after the switch
+                                # opens (docs/controller.md: 0.10 drove tilted tips into the pocket)
     withdraw_per_frame_m: 0.015 # fast withdrawal: at most this far per tracking estimate
 
 sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"

@@ -52,7 +52,7 @@ class ControllerParams:
     fast_withdraw_slow_distance: float = 0.05
     fast_pretilt: bool = True
     surface_max_age: float = 0.3
-    fast_contact_speed_max: float = 0.10
+    fast_contact_speed_max: float = 0.05
     fast_withdraw_per_frame: float = 0.015
 
     def __post_init__(self):
