@@ -205,6 +205,9 @@ def test_rerun_command_is_what_simulate_parses(cfg):
     "overrides, feasible, tilt",
     [
         (["sim.surface.kind=floor", "sim.floor.angle_deg=6.0", "sim.surface.direction=up"], True, -6.0),
+        # beyond the range by less than the parallelism asked for (0.25 deg): the end stop will do
+        (["sim.surface.kind=bed", "sim.bed.angle_with_loads_deg=5.5", "sim.bed.angle_with_pallet_deg=6.2",
+          "sim.surface.direction=up"], True, -6.2),
         (["sim.surface.kind=floor", "sim.floor.angle_deg=3.0", "sim.surface.direction=down"], True, 3.0),
         (["sim.surface.kind=bed", "sim.bed.angle_with_loads_deg=5.5", "sim.bed.angle_with_pallet_deg=6.5",
           "sim.surface.direction=up"], False, -6.5),

@@ -7,8 +7,11 @@ in the chassis frame: ``-angle`` for a surface that rises away from the truck ("
 our pallet rests on it (``sim.floor.angle_deg``; for a truck bed
 ``sim.bed.angle_with_pallet_deg``, the angle it sinks to under our pallet).
 
-A run is **infeasible** when that tilt lies outside ``truck.tilt_range_deg``: the fork
-cannot become parallel, so it cannot withdraw without dragging the pallet. There the right
+A run is **infeasible** when that tilt lies outside ``truck.tilt_range_deg`` by more than
+the parallelism the controller asks for (``controller.tilt_threshold_deg``, the paper's
+0.25 deg): the fork cannot become parallel, so it cannot withdraw without dragging the
+pallet. (Within that margin the fork at its end stop is parallel enough: the sweep's runs
+needing 6.01 and 6.14 deg of a 6 deg range completed without drag.) There the right
 outcome is a halt whose reason says so (how much tilt was needed), never a drag. The rule
 uses the nominal geometry only: calibration faults and sensor noise do not change it.
 """
@@ -37,10 +40,12 @@ def feasibility(cfg) -> Feasibility:
     angle = surface_angle_deg(cfg)
     required = -angle if cfg.sim.surface.direction == "up" else angle
     lo, hi = cfg.truck.tilt_range_deg
-    if lo <= required <= hi:
+    tol = cfg.controller.tilt_threshold_deg
+    if lo - tol <= required <= hi + tol:
         return Feasibility(True, required, None)
     return Feasibility(
         False,
         required,
-        f"surface needs fork tilt {required:+.2f} deg, outside truck.tilt_range_deg [{lo:g}, {hi:g}]",
+        f"surface needs fork tilt {required:+.2f} deg, outside truck.tilt_range_deg [{lo:g}, {hi:g}] "
+        f"by more than controller.tilt_threshold_deg ({tol:g})",
     )
