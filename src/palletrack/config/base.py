@@ -11,7 +11,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["ConfigModel", "Range", "Window", "Size3", "ordered", "window", "PosFloat", "NonNegFloat"]
+__all__ = ["ConfigModel", "Range", "Window", "Size3", "ordered", "positive_range", "window", "PosFloat", "NonNegFloat"]
 
 
 class ConfigModel(BaseModel):
@@ -33,6 +33,14 @@ def ordered(value: Range) -> Range:
     lo, hi = value
     if not lo < hi:
         raise ValueError("lower bound must be < upper bound")
+    return value
+
+
+def positive_range(value: Range) -> Range:
+    """An ordered range of distances whose lower bound is > 0 (a sensor's range)."""
+    ordered(value)
+    if value[0] <= 0.0:
+        raise ValueError("minimum range must be > 0")
     return value
 
 

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .base import ConfigModel, NonNegFloat, PosFloat, Range, ordered
+from .base import ConfigModel, NonNegFloat, PosFloat, Range, ordered, positive_range
 
 __all__ = [
     "MastConfig",
@@ -103,10 +103,7 @@ class CameraConfig(ConfigModel):
     @field_validator("depth_range_m")
     @classmethod
     def _positive(cls, v: Range) -> Range:
-        ordered(v)
-        if v[0] <= 0.0:
-            raise ValueError("minimum depth must be > 0")
-        return v
+        return positive_range(v)
 
 
 class PalletConfig(ConfigModel):

@@ -15,6 +15,7 @@ from pydantic import model_validator
 from .base import ConfigModel
 from .core import CameraConfig, ControllerConfig, LinkConfig, PalletConfig, TrackerConfig, TruckConfig
 from .errors import ConfigError
+from .sensors import SensorConfig, sensor_problems
 from .sim import SimConfig, steps_per_period
 
 __all__ = ["Config"]
@@ -28,6 +29,7 @@ class Config(ConfigModel):
     controller: ControllerConfig
     sim: SimConfig
     link: LinkConfig  # deployment (palletrack.deploy)
+    sensors: tuple[SensorConfig, ...] = ()  # empty: the mast camera of camera: (config.sensors)
 
     @model_validator(mode="after")
     def _cross(self) -> "Config":
@@ -36,6 +38,7 @@ class Config(ConfigModel):
             + _controller_problems(self)
             + _sim_scene_problems(self)
             + _fault_problems(self)
+            + sensor_problems(self.sensors)
         )
         if problems:
             raise ConfigError(problems)

@@ -8,12 +8,14 @@ from . import se3
 from .box import OrientedBox
 from .camera import CameraIntrinsics
 from .relative import PalletFork, pallet_relative_to_fork
+from .sensors import LidarPattern, Sensor, make_sensors, sensor_by_name
 from .truck import (
     ForkState,
     MastMapping,
     PalletGeometry,
     TruckGeometry,
     TruckKinematics,
+    camera_intrinsics,
     camera_rotation,
     make_camera,
     make_kinematics,
@@ -30,7 +32,12 @@ __all__ = [
     "PalletGeometry",
     "TruckGeometry",
     "TruckKinematics",
+    "camera_intrinsics",
     "camera_rotation",
     "make_camera",
+    "LidarPattern",
+    "Sensor",
+    "make_sensors",
+    "sensor_by_name",
     "make_kinematics",
 ]

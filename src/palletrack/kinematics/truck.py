@@ -38,7 +38,9 @@ __all__ = [
     "TruckKinematics",
     "make_kinematics",
     "make_camera",
+    "camera_intrinsics",
     "camera_rotation",
+    "sensor_rotation",
 ]
 
 
@@ -107,6 +109,17 @@ class TruckGeometry:
     tine_spacing: float
 
 
+def sensor_rotation(roll: float, pitch: float, yaw: float, *, optical: bool = False) -> np.ndarray:
+    """Rotation of a sensor in the link it is mounted on: its body frame (x forward, y left,
+    z up) is ``Rz(yaw) Ry(pitch) Rx(roll)`` (positive ``pitch`` looks down); with
+    ``optical`` the optical frame (x right, y down, z along body x) of a camera."""
+    R = se3.rot_z(yaw)[:3, :3] @ se3.rot_y(pitch)[:3, :3] @ se3.rot_x(roll)[:3, :3]
+    return R @ _R_BODY_OPTICAL if optical else R
+
+
+_R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: x_C, y_C, z_C in the body
+
+
 def camera_rotation(pitch_down: float, roll: float = 0.0, yaw: float = 0.0) -> np.ndarray:
     """Rotation of the optical frame C in a z-up, x-forward frame.
 
@@ -114,9 +127,7 @@ def camera_rotation(pitch_down: float, roll: float = 0.0, yaw: float = 0.0) -> n
     ``pitch_down`` tilts the view towards the ground; ``yaw`` turns it left about +z,
     ``roll`` spins it about the optical axis.
     """
-    R_level = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: x_C, y_C, z_C
-    R = se3.rot_z(yaw)[:3, :3] @ se3.rot_y(pitch_down)[:3, :3] @ R_level @ se3.rot_z(roll)[:3, :3]
-    return R
+    return sensor_rotation(roll, pitch_down, yaw, optical=True)
 
 
 class TruckKinematics:
@@ -175,12 +186,23 @@ class TruckKinematics:
     # --- chains ----------------------------------------------------------------------
     def T_o_rgbd(self, state: ForkState) -> np.ndarray:
         """Camera optical frame in o."""
-        return self.T_o_rch(state.reach) @ self.T_rch_inr(state.fork_height) @ self.geometry.T_inr_C
+        return self.T_o_link("inr", state) @ self.geometry.T_inr_C
 
     T_o_C = T_o_rgbd
 
     def T_o_tilt(self, state: ForkState) -> np.ndarray:
         return self.T_o_rch(state.reach) @ self.T_rch_hgt(state.fork_height) @ self.T_hgt_tilt(state.tilt)
+
+    def T_o_link(self, link: str, state: ForkState) -> np.ndarray:
+        """Pose in o of a link a sensor can be mounted on: ``o`` (the chassis), ``inr`` (the
+        inner mast) or ``tilt`` (the fork carriage after the tilt hinge)."""
+        if link == "o":
+            return np.eye(4)
+        if link == "inr":
+            return self.T_o_rch(state.reach) @ self.T_rch_inr(state.fork_height)
+        if link == "tilt":
+            return self.T_o_tilt(state)
+        raise ValueError(f"unknown link {link!r}: one of o, inr, tilt")
 
     def T_o_fork(self, state: ForkState) -> np.ndarray:
         """Fork frame (heel, tines' top surface) in o."""
@@ -227,7 +249,11 @@ class TruckKinematics:
 
 def make_camera(cfg) -> CameraIntrinsics:
     """Camera intrinsics from the config tree."""
-    c = cfg.camera
+    return camera_intrinsics(cfg.camera)
+
+
+def camera_intrinsics(c) -> CameraIntrinsics:
+    """Intrinsics from a ``camera:`` section (:class:`palletrack.config.CameraConfig`)."""
     return CameraIntrinsics.from_fov(
         c.width_px,
         c.height_px,
