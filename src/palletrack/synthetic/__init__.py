@@ -2,7 +2,8 @@
 
 Numpy ray casting of axis-aligned boxes and spheres given in the pallet frame (deck boards,
 stringers, bottom deck, a carton load, an irregular load of spheres) and a support plane,
-seen by the configured depth camera on the inner mast. Output: organized ``(H, W, 3)``
+seen by the configured depth camera on the inner mast, or by any configured sensor
+(:mod:`.sensors`: depth cameras anywhere on the truck, LiDARs). Output: organized ``(H, W, 3)``
 float32 clouds in the camera optical frame, NaN for invalid pixels, with depth noise,
 random invalid pixels and mixed ("flying") pixels at depth edges.
 """
@@ -19,6 +20,7 @@ from .scene import (
 )
 from .sequence import SyntheticFrame, TrackerTruth, descent_sequence, displaced_case, ground_truth
 from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
+from .sensors import LidarNoise, SyntheticLidar, bed_edge, make_synthetic_sensor, render_sensors
 from .suite import ACCURACY_CORNERS, TALL_LOAD_MODES, accuracy_random_cases, displaced_frame, tall_load_descent
 
 __all__ = [
@@ -43,5 +45,10 @@ __all__ = [
     "accuracy_random_cases",
     "displaced_frame",
     "TALL_LOAD_MODES",
+    "LidarNoise",
+    "SyntheticLidar",
+    "make_synthetic_sensor",
+    "render_sensors",
+    "bed_edge",
     "tall_load_descent",
 ]

@@ -22,7 +22,7 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, make_camera, se3
 from .scene import Plane, SceneModel
 
-__all__ = ["DepthNoise", "NO_NOISE", "SyntheticDepthCamera", "make_synthetic_camera"]
+__all__ = ["DepthNoise", "NO_NOISE", "SyntheticDepthCamera", "make_synthetic_camera", "first_hits", "plane_hits"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,42 @@ def _sphere_depth(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radi
     return np.where((disc >= 0.0) & (t > 0.0), t, np.inf)
 
 
+def first_hits(origin: np.ndarray, dirs: np.ndarray, model: SceneModel, best: np.ndarray) -> np.ndarray:
+    """``best`` (n,) ray parameters lowered where the rays ``origin + t * dirs`` (given in
+    the model's frame) hit one of its primitives first."""
+    best = best.copy()
+    # Only rays through the model's bounding box can hit it.
+    lo, hi = model.bounds()
+    with np.errstate(divide="ignore"):
+        inv = [1.0 / np.ascontiguousarray(dirs[:, k]) for k in range(3)]
+    cand = np.flatnonzero(np.isfinite(_slab_depth(origin, inv, lo - 1e-9, hi + 1e-9)))
+    d = dirs[cand]
+    inv = [a[cand] for a in inv]
+    sub = best[cand]
+    for b_lo, b_hi in zip(model.box_lo, model.box_hi):
+        sub = np.minimum(sub, _slab_depth(origin, inv, b_lo, b_hi))
+    for c, r in zip(model.sphere_centres, model.sphere_radii):
+        sub = np.minimum(sub, _sphere_depth(origin, d, c, float(r)))
+    best[cand] = sub
+    return best
+
+
+def plane_hits(T_o_S: np.ndarray, dirs_S: np.ndarray, planes: Sequence[Plane], best: np.ndarray) -> np.ndarray:
+    """``best`` (n,) ray parameters lowered where the rays ``t * dirs_S`` from a sensor at
+    ``T_o_S`` hit one of the planes (within its edge) first."""
+    T_S_o = se3.invert(T_o_S)
+    for plane in planes:
+        n_S = T_S_o[:3, :3] @ plane.normal_o
+        p_S = se3.transform_points(T_S_o, plane.point_o[None])[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (n_S @ p_S) / (dirs_S @ n_S)
+            hit = (t > 0.0) & (t < best)
+            if np.isfinite(plane.x_min_o):
+                hit &= (dirs_S @ T_o_S[0, :3]) * t + T_o_S[0, 3] >= plane.x_min_o
+        best = np.where(hit, t, best)
+    return best
+
+
 class SyntheticDepthCamera:
     """Ray-casting depth camera. ``rng`` (or ``seed``) drives every artefact."""
 
@@ -113,16 +149,8 @@ class SyntheticDepthCamera:
         cam = self.camera
         se3.check_transform(T_o_C, "T_o_C")
         rays_C = cam.pixel_rays  # z = 1: the ray parameter is the planar depth
-        depth = np.full((cam.height, cam.width), np.inf)
-
-        T_C_o = se3.invert(T_o_C)
-        for plane in planes:
-            n_C = T_C_o[:3, :3] @ plane.normal_o
-            p_C = se3.transform_points(T_C_o, plane.point_o[None])[0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = (n_C @ p_C) / (rays_C @ n_C)
-            depth = np.where((t > 0.0) & (t < depth), t, depth)
-
+        depth = plane_hits(T_o_C, rays_C.reshape(-1, 3), planes, np.full(cam.height * cam.width, np.inf))
+        depth = depth.reshape(cam.height, cam.width)
         se3.check_transform(T_o_pallet, "T_o_pallet")
         self._cast(depth, T_o_C, model, T_o_pallet)
         for k, (body, T_o_body) in enumerate(others):
@@ -141,22 +169,9 @@ class SyntheticDepthCamera:
         if window is None:
             return
         u0, u1, v0, v1 = window
-        origin = T_pallet_C[:3, 3]
         dirs = rays_C[v0:v1, u0:u1].reshape(-1, 3) @ T_pallet_C[:3, :3].T
         sub = depth[v0:v1, u0:u1].reshape(-1)
-        # Only rays through the model's bounding box can hit it.
-        with np.errstate(divide="ignore"):
-            inv = [1.0 / np.ascontiguousarray(dirs[:, k]) for k in range(3)]
-        cand = np.flatnonzero(np.isfinite(_slab_depth(origin, inv, lo - 1e-9, hi + 1e-9)))
-        d = dirs[cand]
-        inv = [a[cand] for a in inv]
-        best = sub[cand]
-        for b_lo, b_hi in zip(model.box_lo, model.box_hi):
-            best = np.minimum(best, _slab_depth(origin, inv, b_lo, b_hi))
-        for c, r in zip(model.sphere_centres, model.sphere_radii):
-            best = np.minimum(best, _sphere_depth(origin, d, c, float(r)))
-        sub[cand] = best
-        depth[v0:v1, u0:u1] = sub.reshape(v1 - v0, u1 - u0)
+        depth[v0:v1, u0:u1] = first_hits(T_pallet_C[:3, 3], dirs, model, sub).reshape(v1 - v0, u1 - u0)
 
     # ------------------------------------------------------------------ artefacts
     def _mixed_pixels(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:

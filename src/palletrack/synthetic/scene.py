@@ -30,10 +30,13 @@ LOADS = ("none", "carton", "irregular")  # the test and study loads; "box" (any 
 
 @dataclass(frozen=True)
 class Plane:
-    """An infinite plane ``normal . (p - point) = 0`` in frame ``o``."""
+    """A plane ``normal . (p - point) = 0`` in frame ``o``: infinite, or with an edge
+    (``x_min_o``: only where x in ``o`` >= this, e.g. a truck bed's edge, so that a sensor
+    low on the chassis can see a pallet held over it)."""
 
     point_o: np.ndarray
     normal_o: np.ndarray
+    x_min_o: float = -np.inf
 
     def __post_init__(self) -> None:
         p = np.asarray(self.point_o, dtype=np.float64).reshape(3)

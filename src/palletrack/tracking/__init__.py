@@ -4,6 +4,8 @@ Two levels:
 
 - :func:`make_tracker` ``(cfg)`` builds a :class:`PalletTracker`: ``start(points_C, state)``
   at the beginning of the descent, ``update(points_C, state) -> TrackingEstimate`` per frame;
+  :func:`make_multi_tracker` a :class:`MultiSensorTracker` on every configured sensor
+  (``start_frames`` / ``update_frames`` with a :class:`SensorFrame` per sensor);
 - the steps it chains (:mod:`palletrack.tracking.steps` gathers them from their modules):
   :func:`crop`, :func:`downsample` (or both at once, :func:`sample_crop`),
   :func:`predict_pallet` (:func:`predict`), :func:`build_reference`, :func:`register`,
@@ -42,11 +44,15 @@ from .steps import (
     sample_crop,
 )
 from .tracker import CropSettings, Gates, PalletTracker, TooFewPoints, TrackerNotStarted
+from .multi import MultiSensorTracker, SensorFrame
 
 __all__ = [
     "TrackingEstimate",
     "Frame",
     "PalletTracker",
+    "MultiSensorTracker",
+    "SensorFrame",
+    "make_multi_tracker",
     "TrackerNotStarted",
     "TooFewPoints",
     "CropSettings",
@@ -128,3 +134,11 @@ def make_tracker(cfg) -> PalletTracker:
     from ..kinematics import make_camera, make_kinematics
 
     return PalletTracker(make_kinematics(cfg), make_camera(cfg), **tracker_kwargs(cfg))
+
+
+def make_multi_tracker(cfg) -> MultiSensorTracker:
+    """A :class:`MultiSensorTracker` on every configured sensor (``sensors:``, or the mast
+    camera alone), the first being the reference sensor."""
+    from ..kinematics import make_kinematics, make_sensors
+
+    return MultiSensorTracker(make_kinematics(cfg), make_sensors(cfg), **tracker_kwargs(cfg))

@@ -44,6 +44,9 @@ class TrackingEstimate:
       <= 1 passes, and a reason). ``valid`` implies ``integrity.ok``: a fit that converged
       and fits well but fails an integrity check is returned with ``valid=False`` and the
       reason ``"integrity check failed: ..."``, its integrity kept for diagnostics.
+    - ``sensors``: the sensors whose frames went into the estimate (empty: the single-camera
+      tracker); ``missing``: which configured sensors sent no frame (None: none missing;
+      :class:`~palletrack.tracking.multi.MultiSensorTracker`).
     """
 
     valid: bool
@@ -63,6 +66,8 @@ class TrackingEstimate:
     information: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     T_o_pallet: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
     integrity: Integrity = field(default_factory=Integrity.not_checked)
+    sensors: tuple[str, ...] = ()
+    missing: str | None = None
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

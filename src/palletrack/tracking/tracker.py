@@ -218,6 +218,13 @@ class PalletTracker:
         check_state(state)
         if prior_T_o_pallet is not None:
             prior_T_o_pallet = check_pose(prior_T_o_pallet, "prior_T_o_pallet")
+        return self._track(points_C, state, prior_T_o_pallet, t0)
+
+    # ------------------------------------------------------------------ internals
+    def _track(self, source, state: ForkState, prior_T_o_pallet: np.ndarray | None, t0: float) -> TrackingEstimate:
+        """``update`` after its checks. ``source`` is what :meth:`_measure` crops: here the
+        frame's points in C (:class:`~palletrack.tracking.multi.MultiSensorTracker` passes
+        the frames of several sensors)."""
         ref = self.reference  # raises before start
         T_C_fork = self.kinematics.T_C_fork(state)
         T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior_T_o_pallet)
@@ -229,7 +236,7 @@ class PalletTracker:
         estimate = None
         flagged = None  # the first fit that met the gates but failed an integrity check
         for T_C_P_guess in guesses:
-            estimate = self._attempt(points_C, state, T_C_fork, T_C_P_pred, T_C_P_guess)
+            estimate = self._attempt(source, state, T_C_fork, T_C_P_pred, T_C_P_guess)
             if estimate.valid:
                 break
             if flagged is None and estimate.integrity.checks:
@@ -243,7 +250,6 @@ class PalletTracker:
             self._T_fork_P_last = se3.invert(T_C_fork) @ warm.T_C_correction @ T_C_P_pred
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
-    # ------------------------------------------------------------------ internals
     def _off_tines(self, points_C: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
         g = self.kinematics.geometry
         return points_C[off_tines(points_C, T_C_fork, g.tine_length, g.tine_width, g.tine_thickness, g.tine_spacing)]

@@ -1,0 +1,322 @@
+"""The tracker fed by several point-cloud sensors, each anywhere on the truck (issue 14, part 2).
+
+:class:`MultiSensorTracker` is a :class:`~palletrack.tracking.PalletTracker` whose frame C
+is the *first* configured sensor's frame (the reference sensor; its pose comes from the
+kinematics even when it sends nothing). ``start_frames`` / ``update_frames`` take the
+frames of any subset of the sensors at a time, each with its own stamp and the truck state
+at that stamp (:class:`SensorFrame`):
+
+- each sensor crops its own cloud with its own pose, model and range (the track box placed
+  at the guessed pallet pose seen from that sensor), drops the tines and what it could not
+  have seen at ``start`` (depth cameras: closer than their minimum range);
+- its points are moved into C at the estimate's state (the latest frame's) through its
+  own chain: **carried** (no prior) through the fork, ``T_C_S = T_C_fork(state) @
+  inv(T_S_fork(state_S))``, so frames taken at other fork positions agree as long as the
+  pallet rides the fork in between; **resting** (``prior_T_o_pallet``) through the chassis
+  and the odometry, the pallet fixed in the world;
+- one registration of all points onto one reference (the union of every sensor's start
+  crop), one set of gates and integrity checks (the residual check's baseline is the
+  present sensors' own start-frame RMSEs, weighted by their points), one estimate.
+
+A sensor that sends no frame is named in ``TrackingEstimate.missing``; tracking goes on
+with the others. ``start`` / ``update`` (one cloud of the reference sensor) still work.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from ..kinematics import ForkState, Sensor, TruckKinematics, se3
+from .crop import LoadExtent, measure_load_extent, seen_at_start, tracking_box
+from .estimate import TrackingEstimate
+from .inputs import MalformedInput, as_points, check_pose, check_state
+from .integrity import Baseline, baseline_fit
+from .reference import build_reference
+from .sampling import crop, downsample, sample_crop_with_share
+from .tracker import PalletTracker, TooFewPoints
+
+__all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_image"]
+
+#: A measured point counts as seen at start when its depth in the start image's pixel lies
+#: within this of the start image's depth there (m): noise, denoising and a pixel's footprint.
+_SEEN_TOLERANCE = 0.02
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """One sensor's cloud (organized (H, W, 3) for a depth camera of its image size, or
+    (N, 3)) in its own frame S, the truck state at its stamp and the stamp (s)."""
+
+    sensor: str
+    points: np.ndarray
+    state: ForkState
+    stamp: float = float("nan")
+
+    @classmethod
+    def of(cls, frame, state: ForkState) -> "SensorFrame":
+        """From a :class:`~palletrack.tracking.Frame` and the truck state at its stamp."""
+        return cls(frame.sensor, frame.points_C, state, frame.stamp)
+
+
+class SensorKinematics(TruckKinematics):
+    """The truck's kinematics with "the camera" (``T_o_rgbd``, ``T_C_fork``, ...) being
+    ``sensor``, on whatever link it is mounted."""
+
+    def __init__(self, kinematics: TruckKinematics, sensor: Sensor):
+        super().__init__(kinematics.geometry, kinematics.pallet)
+        self.sensor = sensor
+
+    def T_o_rgbd(self, state: ForkState) -> np.ndarray:
+        return self.sensor.T_o_S(self, state)
+
+    T_o_C = T_o_rgbd
+
+
+@dataclass(frozen=True)
+class _Input:
+    """One frame of an update and its chain: ``T_C_S`` (into the common frame C at the
+    estimate's state) and ``T_S_fork`` (the tines, at the frame's own state)."""
+
+    sensor: Sensor
+    frame: SensorFrame
+    T_C_S: np.ndarray
+    T_S_fork: np.ndarray
+
+
+class _Bundle(tuple):
+    """The frames of one update (what :meth:`MultiSensorTracker._measure` crops)."""
+
+
+class MultiSensorTracker(PalletTracker):
+    """ICP pallet tracker on the frames of several sensors (module docstring).
+
+    ``sensors``: every configured sensor (:func:`palletrack.kinematics.make_sensors`), the
+    first being the reference sensor whose frame C the estimate's ``T_C_correction`` is in.
+    Each sensor keeps ``num_points`` reference points and registers up to
+    ``num_measured_points`` per frame. The other arguments are :class:`PalletTracker`'s.
+    """
+
+    def __init__(self, kinematics: TruckKinematics, sensors: Sequence[Sensor], **kwargs):
+        sensors = tuple(sensors)
+        if not sensors:
+            raise ValueError("MultiSensorTracker: at least one sensor")
+        names = [s.name for s in sensors]
+        if len(set(names)) != len(names):
+            raise ValueError(f"MultiSensorTracker: duplicate sensor names {names}")
+        self.sensors = sensors
+        self._by_name = {s.name: s for s in sensors}
+        self.base_kinematics = kinematics
+        super().__init__(SensorKinematics(kinematics, sensors[0]), sensors[0].camera, **kwargs)
+
+    def reset(self) -> None:
+        super().reset()
+        self._baselines: dict[str, Baseline] = {}
+        self._T_S0_P: dict[str, np.ndarray] = {}  # each sensor's view of the pallet at start
+        self._fractions: dict[str, float] = {}
+        self._depth0: dict[str, np.ndarray] = {}  # each camera's start depth image (visibility)
+
+    @property
+    def baselines(self) -> dict[str, Baseline]:
+        """Each sensor's start-frame fit (the residual check's yardstick), by name."""
+        return dict(self._baselines)
+
+    # ------------------------------------------------------------------ API
+    def start(self, points_C: np.ndarray, state: ForkState) -> None:
+        """Start on one cloud of the reference sensor (:meth:`start_frames`)."""
+        self.start_frames([SensorFrame(self.sensors[0].name, points_C, state)])
+
+    def update(self, points_C: np.ndarray, state: ForkState, *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate:
+        """Track on one cloud of the reference sensor (:meth:`update_frames`)."""
+        return self.update_frames([SensorFrame(self.sensors[0].name, points_C, state)], prior_T_o_pallet=prior_T_o_pallet)
+
+    def start_frames(self, frames: Sequence[SensorFrame]) -> None:
+        """Keep the pallet as all these frames see it as the reference (the pallet assumed
+        flat on the fork). Raises :class:`TooFewPoints` when all the sensors together see
+        fewer than ``gates.min_points`` points of it, :class:`MalformedInput` for a
+        malformed frame or an unknown or repeated sensor."""
+        frames = self._check(frames)
+        self.reset()
+        c = self.crop_settings
+        state0 = _latest(frames).state
+        T_C0_fork = self.kinematics.T_C_fork(state0)
+        T_C0_P = T_C0_fork @ self._T_fork_pallet
+        inputs = [self._input(f, T_C0_fork, state0, None) for f in frames]
+        top, extent = c.above_top, None
+        if c.adaptive:
+            extents = []
+            for i in inputs:
+                box_S = self._start_box_fork.expressed_in(i.T_S_fork, "S", check=False)
+                T_S_P = se3.invert(i.T_C_S) @ T_C0_P
+                extents.append(measure_load_extent(_crop(i, box_S), T_S_P, c.column_height, i.sensor.camera))
+            extent = _highest(extents)
+            top = extent.top + c.load_margin
+        box_fork = self.kinematics.pallet_box_fork(top, c.below_top, c.margin)
+        parts = []
+        for i in inputs:
+            pts, _ = _sample(i, box_fork.expressed_in(i.T_S_fork, "S", check=False), self.num_points, self._rng, c.denoise, 4.0)
+            parts.append(_to_C(self._off_tines(pts, i.T_S_fork), i.T_C_S))
+        points_C0 = np.concatenate(parts) if parts else np.empty((0, 3))
+        if points_C0.shape[0] < self.gates.min_points:
+            raise TooFewPoints(points_C0.shape[0], self.gates.min_points)
+        ref = build_reference(points_C0, T_C0_P, T_C0_fork, self.registration)
+        self._track_box_P = tracking_box(ref.bounds(), top, c.track_margin)
+        self._load_extent = extent
+        self._reference = ref
+        for s in self.sensors:  # each sensor's view of the pallet at start (those absent: at state0)
+            T_C0_S = next((i.T_C_S for i in inputs if i.sensor is s), None)
+            if T_C0_S is None:
+                T_C0_S = se3.invert(self.kinematics.T_o_rgbd(state0)) @ s.T_o_S(self.base_kinematics, state0)
+            self._T_S0_P[s.name] = se3.invert(T_C0_S) @ T_C0_P
+        if self.integrity.enabled:  # a second sample of each start frame, as an update would crop it
+            rng = np.random.default_rng(self.seed + 1)
+            for i in inputs:
+                box_S = self._track_box_P.expressed_in(self._T_S0_P[i.sensor.name], "S", check=False)
+                second, _ = _sample(i, box_S, self.num_measured_points, rng, c.denoise, 4.0)
+                second = _to_C(self._off_tines(second, i.T_S_fork), i.T_C_S)
+                self._baselines[i.sensor.name] = baseline_fit(
+                    ref, second, self.registration.fine_max_correspondence, self.registration.num_threads
+                )
+        for i in inputs:  # what each camera saw at start: later points of material it did not see are dropped
+            if i.sensor.camera is not None and i.frame.points.ndim == 3:
+                self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
+        self._state0 = state0
+        self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_pallet(state0))
+
+    def update_frames(self, frames: Sequence[SensorFrame], *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate:
+        """One estimate from the frames of any subset of the sensors, at the state of the
+        latest frame (its fork, its frame o for ``prior_T_o_pallet``); see
+        :meth:`PalletTracker.update` for the prior and what is never raised. Sensors that
+        sent nothing are named in the estimate's ``missing``."""
+        t0 = time.perf_counter()
+        frames = self._check(frames)
+        if prior_T_o_pallet is not None:
+            prior_T_o_pallet = check_pose(prior_T_o_pallet, "prior_T_o_pallet")
+        self.reference  # raises before start
+        state = _latest(frames).state
+        T_C_fork = self.kinematics.T_C_fork(state)
+        bundle = _Bundle(self._input(f, T_C_fork, state, prior_T_o_pallet) for f in frames)
+        estimate = self._track(bundle, state, prior_T_o_pallet, t0)
+        present = tuple(f.sensor for f in frames)
+        absent = [s.name for s in self.sensors if s.name not in present]
+        missing = None
+        if absent:
+            missing = f"no frame from {', '.join(absent)}: tracking on {', '.join(present)}"
+        reason = estimate.reason if missing is None or estimate.valid else f"{estimate.reason} ({missing})"
+        return replace(estimate, sensors=present, missing=missing, reason=reason)
+
+    # ------------------------------------------------------------------ internals
+    def _check(self, frames: Sequence[SensorFrame]) -> list[SensorFrame]:
+        frames = list(frames)
+        if not frames:
+            raise MalformedInput("no frames: at least one sensor's frame is needed")
+        seen = set()
+        for f in frames:
+            if not isinstance(f, SensorFrame):
+                raise MalformedInput(f"expected SensorFrame, got {type(f).__name__}")
+            if f.sensor not in self._by_name:
+                raise MalformedInput(f"frame from unknown sensor {f.sensor!r} (configured: {', '.join(self._by_name)})")
+            if f.sensor in seen:
+                raise MalformedInput(f"two frames from sensor {f.sensor!r} in one update")
+            seen.add(f.sensor)
+            as_points(f.points, f"{f.sensor}: points")
+            check_state(f.state, f"{f.sensor}: state")
+        return frames
+
+    def _input(self, f: SensorFrame, T_C_fork: np.ndarray, state: ForkState, prior: np.ndarray | None) -> _Input:
+        s = self._by_name[f.sensor]
+        kin = self.base_kinematics
+        T_S_fork = s.T_S_fork(kin, f.state)
+        if prior is None:  # the pallet rides the fork: through the fork
+            T_C_S = T_C_fork @ se3.invert(T_S_fork)
+        else:  # the pallet rests in the world: through the chassis and the odometry
+            T_o_oS = se3.translation(f.state.odometry - state.odometry, 0.0, 0.0)
+            T_C_S = se3.invert(self.kinematics.T_o_rgbd(state)) @ T_o_oS @ s.T_o_S(kin, f.state)
+        return _Input(s, f, T_C_S, T_S_fork)
+
+    def _measure(self, source, T_C_P_guess: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
+        if not isinstance(source, _Bundle):
+            return super()._measure(source, T_C_P_guess, T_C_fork)
+        parts, weighted, n_total = [], 0.0, 0
+        for i in source:
+            name = i.sensor.name
+            T_S_P = se3.invert(i.T_C_S) @ T_C_P_guess
+            oversample = float(np.clip(1.3 / max(self._fractions.get(name, 0.25), 1e-3), 1.5, 50.0))
+            box_S = self._track_box_P.expressed_in(T_S_P, "S", check=False)
+            pts, fraction = _sample(i, box_S, self.num_measured_points, self._rng, self.crop_settings.denoise, oversample)
+            if np.isfinite(fraction) and fraction > 0:
+                self._fractions[name] = fraction
+            if i.sensor.camera is not None:  # only material this camera could have seen at start
+                T_S0_S = self._T_S0_P[name] @ se3.invert(T_S_P)
+                pts = pts[seen_at_start(pts, T_S0_S, i.sensor.min_range + self.crop_settings.range_margin)]
+                if name in self._depth0:
+                    pts = pts[seen_in_image(pts, T_S0_S, i.sensor.camera, self._depth0[name], _SEEN_TOLERANCE)]
+            pts = self._off_tines(pts, i.T_S_fork)
+            parts.append(_to_C(pts, i.T_C_S))
+            b = self._baselines.get(name)
+            if b is not None and math.isfinite(b.rmse):
+                weighted += pts.shape[0] * b.rmse**2
+                n_total += pts.shape[0]
+        if self._baselines:  # the residual check's yardstick: these sensors' own start fits
+            rmse = math.sqrt(weighted / n_total) if n_total else float("nan")
+            self._baseline = Baseline(rmse=rmse, fitness=float("nan"), num_points=n_total)
+        return np.concatenate(parts) if parts else np.empty((0, 3))
+
+
+def seen_in_image(points_S: np.ndarray, T_S0_S: np.ndarray, camera, depth0: np.ndarray, tolerance: float) -> np.ndarray:
+    """Mask of the (N, 3) points (moved into the start camera frame by ``T_S0_S``, through
+    the guessed pallet pose) that the start image saw: in view, and within ``tolerance`` of
+    its depth at their pixel (not hidden behind other material, not in a no-return pixel).
+    A depth camera low on the chassis sees new material as the pallet moves past it (into
+    the pockets, round the load's edges); the reference never had it, and it must not pull
+    the fit nor inflate the residual check."""
+    p = points_S @ T_S0_S[:3, :3].T + T_S0_S[:3, 3]
+    u, v, z = camera.project(p)
+    with np.errstate(invalid="ignore"):
+        ui, vi = np.round(u), np.round(v)
+        inside = (z > 0) & (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height)
+    keep = np.zeros(p.shape[0], dtype=bool)
+    idx = np.flatnonzero(inside)
+    d0 = depth0[vi[idx].astype(np.intp), ui[idx].astype(np.intp)]
+    with np.errstate(invalid="ignore"):
+        keep[idx] = np.abs(z[idx] - d0) <= tolerance
+    return keep
+
+
+def _latest(frames: list[SensorFrame]) -> SensorFrame:
+    """The frame with the latest stamp (the first one when no stamp is known)."""
+    stamped = [f for f in frames if math.isfinite(f.stamp)]
+    return max(stamped, key=lambda f: f.stamp) if stamped else frames[0]
+
+
+def _highest(extents: list[LoadExtent]) -> LoadExtent:
+    """The highest load top any sensor measured (its ``top_seen`` and reason with it)."""
+    return max(extents, key=lambda e: (e.top, e.top_seen))
+
+
+def _to_C(points_S: np.ndarray, T_C_S: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(points_S @ T_C_S[:3, :3].T + T_C_S[:3, 3])
+
+
+def _lidar_in_box(points: np.ndarray, box_S) -> np.ndarray:
+    """The finite (N, 3) float64 points of an unorganized cloud inside the box (a LiDAR's
+    body frame has no "in front of the camera")."""
+    p = points.reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    return np.ascontiguousarray(p[box_S.contains(p)], dtype=np.float64)
+
+
+def _crop(i: _Input, box_S) -> np.ndarray:
+    if i.sensor.camera is None:
+        return _lidar_in_box(i.frame.points, box_S)
+    return crop(i.frame.points, box_S, i.sensor.camera)
+
+
+def _sample(i: _Input, box_S, n: int, rng, denoise, oversample: float) -> tuple[np.ndarray, float]:
+    if i.sensor.camera is None:
+        return downsample(_lidar_in_box(i.frame.points, box_S), n, rng), float("nan")
+    return sample_crop_with_share(i.frame.points, box_S, i.sensor.camera, n, rng, denoise, oversample)

@@ -1,0 +1,121 @@
+"""The tracker on several sensors (issue 14, part 2): a mast camera and a chassis camera.
+
+Tall loads (a 1.0 x 1.0 m box of 1.2-1.8 m) on issue 14's descent (the fork lowers 0.2 m
+and tilts to -3 deg while the pallet pivots on its far edge to -2.8 deg), simulator-like
+noise, rendered for every sensor by the synthetic ray caster; the surface is a bed whose
+near edge is flush with the pallet's near face, so the chassis camera sees the pallet's
+front from below it.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from palletrack.config import load_config
+from palletrack.kinematics import make_kinematics, make_sensors
+from palletrack.synthetic import DepthNoise, bed_edge, make_synthetic_camera, make_synthetic_sensor, pallet_model, render_sensors, tall_load_descent
+from palletrack.tracking import MalformedInput, MultiSensorTracker, SensorFrame, TrackerNotStarted, make_multi_tracker, tracker_kwargs
+
+MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
+#: on the chassis, right of the pallet and in front of the mast, looking up at the pallet's front
+CHASSIS = {"name": "chassis", "kind": "depth_camera", "mount": {"link": "o", "xyz_m": [0.45, -0.75, 0.40], "rpy_deg": [0, -25, 46]}}
+TOL_DEG, TOL_M = 0.10, 0.003  # the tracker's tolerances at simulator noise (docs/tracker.md: sigma 5 mm)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
+    return cfg, make_kinematics(cfg), make_sensors(cfg)
+
+
+def _descent(rig, load_height, start_height, n=8):
+    cfg, kin, sensors = rig
+    p = cfg.pallet
+    noise = DepthNoise.like_simulator(cfg)
+    model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, load_height))
+    frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), model, p.height_m, start_height, n, "pivot"))
+    casters = {s.name: make_synthetic_sensor(s, noise, seed=k + 3) for k, s in enumerate(sensors)}
+    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
+    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    return frames, clouds
+
+
+def _run(rig, frames, clouds, names, drop=None):
+    cfg, kin, sensors = rig
+    order = [s for n in names for s in sensors if s.name == n] + [s for s in sensors if s.name not in names]
+    tracker = MultiSensorTracker(kin, order, **tracker_kwargs(cfg))
+    tracker.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
+    out = []
+    for k in range(1, len(frames)):
+        use = [n for n in names if not (drop and drop(k, n))]
+        e = tracker.update_frames([SensorFrame(n, clouds[k][n], frames[k].state) for n in use])
+        out.append((e, frames[k].truth))
+    return out
+
+
+def _errors(results):
+    return [
+        (abs(math.degrees(e.relative_tilt - t.relative_tilt)), abs(e.height_offset - t.height_offset)) for e, t in results if e.valid
+    ]
+
+
+def test_default_config_gives_one_sensor_the_mast_camera():
+    cfg = load_config()
+    tracker = make_multi_tracker(cfg)
+    assert [s.name for s in tracker.sensors] == ["camera"]
+    np.testing.assert_allclose(tracker.kinematics.T_o_rgbd(_state()), make_kinematics(cfg).T_o_rgbd(_state()), atol=1e-12)
+    with pytest.raises(TrackerNotStarted):
+        tracker.update(np.zeros((10, 3)), _state())
+
+
+def _state():
+    from palletrack.kinematics import ForkState
+
+    return ForkState(reach=0.1, fork_height=1.0, tilt=0.02, limit_switch=True)
+
+
+@pytest.mark.parametrize("load_height, start_height", [(1.8, 1.2)])
+def test_two_sensors_track_a_tall_load_within_tolerance_and_survive_a_dropout(rig, load_height, start_height):
+    frames, clouds = _descent(rig, load_height, start_height)
+    both = _run(rig, frames, clouds, ["mast", "chassis"])
+    assert all(e.valid for e, _ in both), [e.reason for e, _ in both if not e.valid]
+    assert all(e.sensors == ("mast", "chassis") and e.missing is None for e, _ in both)
+    worst = np.max(_errors(both), axis=0)
+    assert worst[0] < TOL_DEG and worst[1] < TOL_M, worst
+    # the chassis camera drops out every other frame: tracking goes on, the estimate says what is missing
+    gappy = _run(rig, frames, clouds, ["mast", "chassis"], drop=lambda k, n: n == "chassis" and k % 2 == 0)
+    for k, (e, _) in enumerate(gappy, start=1):
+        assert e.valid, e.reason
+        assert (e.missing is not None) == (k % 2 == 0)
+        if e.missing:
+            assert "no frame from chassis" in e.missing and e.sensors == ("mast",)
+    worst = np.max(_errors(gappy), axis=0)
+    assert worst[0] < TOL_DEG and worst[1] < TOL_M, worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("load_height", [1.2, 1.5, 1.8])
+@pytest.mark.parametrize("start_height", [0.3, 0.8, 1.4])
+def test_tall_loads_over_the_lift_range_no_valid_estimate_off_by_more_than_a_quarter_degree(rig, load_height, start_height):
+    frames, clouds = _descent(rig, load_height, start_height)
+    for names in (["mast"], ["mast", "chassis"]):
+        results = _run(rig, frames, clouds, names)
+        errors = _errors(results)
+        assert all(err < 0.25 for err, _ in errors), (names, errors)
+        if len(names) == 2:  # with the second sensor: valid and within the tracker's tolerances
+            assert len(errors) == len(results), [e.reason for e, _ in results if not e.valid]
+            worst = np.max(errors, axis=0)
+            assert worst[0] < TOL_DEG and worst[1] < TOL_M, worst
+
+
+def test_frames_from_unknown_or_repeated_sensors_are_refused(rig):
+    cfg, kin, sensors = rig
+    tracker = MultiSensorTracker(kin, sensors, **tracker_kwargs(cfg))
+    cloud = np.full((4, 3), np.nan, dtype=np.float32)
+    with pytest.raises(MalformedInput, match="unknown sensor 'side'"):
+        tracker.start_frames([SensorFrame("side", cloud, _state())])
+    with pytest.raises(MalformedInput, match="two frames from sensor 'mast'"):
+        tracker.start_frames([SensorFrame("mast", cloud, _state()), SensorFrame("mast", cloud, _state())])
+    with pytest.raises(MalformedInput, match="no frames"):
+        tracker.start_frames([])
