@@ -26,10 +26,12 @@ from .gl import platform_note
 from .mjcf import GROUP_SCENE, GROUP_TINES
 from .names import require_id
 
-__all__ = ["DepthCamera", "available_backend"]
+__all__ = ["DepthCamera", "available_backend", "GEOMGROUP"]
 
 _GEOMGROUP = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
 _GEOMGROUP[[GROUP_SCENE, GROUP_TINES]] = 1
+#: The geom groups every sensor sees (the scene and the tines; not the truck's own body).
+GEOMGROUP = _GEOMGROUP
 
 
 #: What making a GL context raises when there is none (no EGL/OSMesa library, no device,
@@ -76,6 +78,8 @@ class DepthCamera:
     noise_sigma_m, noise_sigma_fraction : depth noise sigma = a + b * depth (m)
     invalid_fraction : share of pixels dropped at random
     raycast_threads : threads sharing the rays of the ``raycast`` backend
+    name : the MJCF camera and site (``rgbd``: the mast camera; ``sensor_<name>``: a
+        configured sensor, :func:`~palletrack.sim.mjcf.sensor_site`)
     """
 
     def __init__(
@@ -88,6 +92,7 @@ class DepthCamera:
         noise_sigma_fraction: float = 0.0,
         invalid_fraction: float = 0.0,
         raycast_threads: int = 1,
+        name: str = "rgbd",
     ):
         self.model, self.data, self.intrinsics = model, data, intrinsics
         self.noise_sigma_m = noise_sigma_m
@@ -106,8 +111,8 @@ class DepthCamera:
                     raise RuntimeError(f"depth renderer unavailable (try backend 'raycast'): {why}")
                 self.fallback_reason = why
         self.backend = "renderer" if self._renderer is not None else "raycast"
-        self._cam_id = require_id(model, mujoco.mjtObj.mjOBJ_CAMERA, "rgbd")
-        self._site_id = require_id(model, mujoco.mjtObj.mjOBJ_SITE, "rgbd")
+        self._cam_id = require_id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        self._site_id = require_id(model, mujoco.mjtObj.mjOBJ_SITE, name)
         if self._renderer is not None:
             self._renderer.enable_depth_rendering()
             opt = mujoco.MjvOption()

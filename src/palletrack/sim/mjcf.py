@@ -16,16 +16,21 @@ import mujoco
 import numpy as np
 
 from ..config import Config, ConfigError
-from ..kinematics import ForkState, make_camera, make_kinematics, se3
+from ..kinematics import CameraIntrinsics, ForkState, make_camera, make_kinematics, make_sensors, se3
 from .layout import GRAVITY, SurfaceLayout, mast_polycoef
 from .suspension import bed_spring
 
-__all__ = ["GROUP_SCENE", "GROUP_TINES", "GROUP_TRUCK", "STEEL_DENSITY", "MjcfBuilder", "mjcf_values"]
+__all__ = ["GROUP_SCENE", "GROUP_TINES", "GROUP_TRUCK", "STEEL_DENSITY", "MjcfBuilder", "mjcf_values", "sensor_site"]
 
 GROUP_SCENE = 0
 GROUP_TINES = 1
 GROUP_TRUCK = 2
 STEEL_DENSITY = 7850.0
+
+
+def sensor_site(name: str) -> str:
+    """The MJCF site (and camera) of the configured sensor ``name``."""
+    return f"sensor_{name}"
 
 
 def mjcf_values(*values) -> str:
@@ -123,25 +128,7 @@ class MjcfBuilder:
         for side in (-1, 1):
             self.geom(inner, f"inner_mast_{'lr'[side > 0]}", (0.03, 0.04, 1.1), pos=(-0.06, side * 0.38, 1.1),
                       group=GROUP_TRUCK, collide=False, rgba=(0.4, 0.4, 0.4, 1))
-        T_inr_C = g.T_inr_C
-        ET.SubElement(inner, "site", name="rgbd", pos=mjcf_values(T_inr_C[:3, 3]), quat=mjcf_values(_quat(T_inr_C)), size="0.02",
-                      group="4")
-        # MuJoCo cameras look along -z with +y up: the optical frame turned half a turn about x.
-        R_cam = T_inr_C[:3, :3] @ se3.rot_x(math.pi)[:3, :3]
-        cam = self.cfg.camera
-        intr = make_camera(self.cfg)
-        pixel = 1e-5  # any sensor pixel pitch: only the ratios focal/pitch matter
-        ET.SubElement(
-            inner,
-            "camera",
-            name="rgbd",
-            pos=mjcf_values(T_inr_C[:3, 3]),
-            quat=mjcf_values(_quat(R_cam)),
-            resolution=f"{cam.width_px} {cam.height_px}",
-            sensorsize=mjcf_values(cam.width_px * pixel, cam.height_px * pixel),
-            focal=mjcf_values(intr.fx * pixel, intr.fy * pixel),
-            principal=mjcf_values((intr.cx - (cam.width_px - 1) / 2.0) * pixel, ((cam.height_px - 1) / 2.0 - intr.cy) * pixel),
-        )
+        self.depth_camera(inner, "rgbd", g.T_inr_C, make_camera(self.cfg))
 
         ax, az = g.tilt_axis_from_heel
         carriage = ET.SubElement(reach, "body", name="carriage", pos=mjcf_values(g.heel_x + ax, 0, az))
@@ -174,6 +161,42 @@ class MjcfBuilder:
         # load backrest just behind the heel: stops a pallet sliding back off the tines
         self.geom(fork, "backrest", (0.02, 0.55, 0.4), pos=(hx - th - 0.02, 0, hz + 0.4), group=GROUP_TRUCK,
                   priority="1", friction=tf, mass="40", rgba=truck_rgba)
+
+        self.sensors({"o": chassis, "inr": inner, "tilt": fork})
+
+    def depth_camera(self, body, name: str, T_link_C: np.ndarray, intr: CameraIntrinsics):
+        """A site (the optical frame C) and an MJCF camera with the same pinhole intrinsics."""
+        ET.SubElement(body, "site", name=name, pos=mjcf_values(T_link_C[:3, 3]), quat=mjcf_values(_quat(T_link_C)), size="0.02",
+                      group="4")
+        # MuJoCo cameras look along -z with +y up: the optical frame turned half a turn about x.
+        R_cam = T_link_C[:3, :3] @ se3.rot_x(math.pi)[:3, :3]
+        pixel = 1e-5  # any sensor pixel pitch: only the ratios focal/pitch matter
+        ET.SubElement(
+            body,
+            "camera",
+            name=name,
+            pos=mjcf_values(T_link_C[:3, 3]),
+            quat=mjcf_values(_quat(R_cam)),
+            resolution=f"{intr.width} {intr.height}",
+            sensorsize=mjcf_values(intr.width * pixel, intr.height * pixel),
+            focal=mjcf_values(intr.fx * pixel, intr.fy * pixel),
+            principal=mjcf_values((intr.cx - (intr.width - 1) / 2.0) * pixel, ((intr.height - 1) / 2.0 - intr.cy) * pixel),
+        )
+
+    def sensors(self, bodies: dict):
+        """Every sensor of ``sensors:`` on the body of its link (``sensor_<name>``: a site in
+        its frame S, and for a depth camera an MJCF camera too); ``rgbd`` stays the mast
+        camera of ``camera:``."""
+        if not self.cfg.sensors:
+            return
+        for sensor in make_sensors(self.cfg):
+            name = sensor_site(sensor.name)
+            if sensor.camera is not None:
+                self.depth_camera(bodies[sensor.link], name, sensor.T_link_S, sensor.camera)
+            else:
+                T = sensor.T_link_S
+                ET.SubElement(bodies[sensor.link], "site", name=name, pos=mjcf_values(T[:3, 3]), quat=mjcf_values(_quat(T)),
+                              size="0.03", group="4")
 
     def pallet(self, T_W_pallet: np.ndarray):
         """The JIS T11 pallet (frame: centre of the top surface) and the load on it."""
