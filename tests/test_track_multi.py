@@ -119,3 +119,31 @@ def test_frames_from_unknown_or_repeated_sensors_are_refused(rig):
         tracker.start_frames([SensorFrame("mast", cloud, _state()), SensorFrame("mast", cloud, _state())])
     with pytest.raises(MalformedInput, match="no frames"):
         tracker.start_frames([])
+
+
+#: a 32-beam spinning LiDAR (45 deg vertical field, 0.35 deg steps, 1 cm range noise) on the chassis
+LIDAR = {"name": "lidar", "kind": "lidar", "mount": {"link": "o", "xyz_m": [-0.3, -0.75, 0.40], "rpy_deg": [0, -25, 30]},
+         "lidar": {"vertical_angles_deg": [-22.5 + 45.0 * k / 31 for k in range(32)], "horizontal_resolution_deg": 0.35,
+                   "range_m": [0.3, 60.0], "noise_sigma_m": 0.01, "rate_hz": 10}}
+
+
+def test_mast_camera_and_chassis_lidar_within_tolerance_lidar_alone_never_wrong():
+    from palletrack.synthetic import LidarNoise
+
+    cfg = load_config(overrides={"sensors": [MAST, LIDAR]})
+    kin, sensors = make_kinematics(cfg), make_sensors(cfg)
+    p = cfg.pallet
+    noise = DepthNoise.like_simulator(cfg)
+    model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, 1.8))
+    frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), model, p.height_m, 0.3, 6, "pivot"))
+    casters = {"mast": make_synthetic_sensor(sensors[0], noise, seed=3), "lidar": make_synthetic_sensor(sensors[1], LidarNoise(0.01), seed=4)}
+    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
+    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    assert clouds[0]["lidar"].ndim == 2 and clouds[0]["lidar"].shape[0] > 1000
+    rig = (cfg, kin, sensors)
+    both = _run(rig, frames, clouds, ["mast", "lidar"])
+    assert all(e.valid for e, _ in both), [e.reason for e, _ in both if not e.valid]
+    worst = np.max(_errors(both), axis=0)
+    assert worst[0] < TOL_DEG and worst[1] < TOL_M, worst
+    alone = _run(rig, frames, clouds, ["lidar"])  # sparse and noisy: it says invalid rather than guess
+    assert all(err < 0.25 for err, _ in _errors(alone)), _errors(alone)

@@ -27,15 +27,19 @@ __all__ = ["LidarPattern", "Sensor", "make_sensors", "sensor_by_name"]
 class LidarPattern:
     """A LiDAR's beams (radians, metres): one beam per ``vertical_angles`` entry (elevation,
     positive up), fired every ``horizontal_resolution`` across ``horizontal_fov`` centred
-    on the body's x axis; returns between ``min_range`` and ``max_range``."""
+    on the body's x axis; returns between ``min_range`` and ``max_range``, with range noise
+    of std ``range_sigma``."""
 
     vertical_angles: tuple[float, ...]
     horizontal_resolution: float
     horizontal_fov: float
     min_range: float
     max_range: float
+    range_sigma: float = 0.0  # std of the range noise (m)
 
     def __post_init__(self) -> None:
+        if not self.range_sigma >= 0:
+            raise ValueError("LidarPattern: range_sigma >= 0")
         if not self.vertical_angles or not (self.horizontal_resolution > 0 and 0 < self.horizontal_fov <= 2 * math.pi):
             raise ValueError("LidarPattern: at least one beam, horizontal_resolution > 0, 0 < horizontal_fov <= 2 pi")
         if not 0 < self.min_range < self.max_range:
@@ -111,6 +115,7 @@ def make_sensors(cfg) -> tuple[Sensor, ...]:
                 math.radians(b.horizontal_fov_deg),
                 b.range_m[0],
                 b.range_m[1],
+                b.noise_sigma_m,
             )
             out.append(Sensor(s.name, s.kind, s.mount.link, T, b.rate_hz, lidar=pattern))
     return tuple(out)

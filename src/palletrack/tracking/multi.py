@@ -36,15 +36,20 @@ from .crop import LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
+from .observability import DOF_NAMES
 from .reference import build_reference
 from .sampling import crop, downsample, sample_crop_with_share
 from .tracker import PalletTracker, TooFewPoints
 
 __all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_image"]
 
-#: A measured point counts as seen at start when its depth in the start image's pixel lies
-#: within this of the start image's depth there (m): noise, denoising and a pixel's footprint.
-_SEEN_TOLERANCE = 0.02
+#: A measured point counts as hidden at start when it lies more than this behind the start
+#: image's depth at its pixel (m): noise, denoising, a pixel's footprint, the guess's error.
+_SEEN_TOLERANCE = 0.03
+#: A fit further than this from its guess is cropped (and filtered) again around the fit (m).
+_RECROP_DISTANCE = 0.005
+#: Fewer held-out start points than this cannot measure a sensor's baseline.
+_MIN_BASELINE_POINTS = 50
 
 
 @dataclass(frozen=True)
@@ -98,10 +103,24 @@ class MultiSensorTracker(PalletTracker):
     ``sensors``: every configured sensor (:func:`palletrack.kinematics.make_sensors`), the
     first being the reference sensor whose frame C the estimate's ``T_C_correction`` is in.
     Each sensor keeps ``num_points`` reference points and registers up to
-    ``num_measured_points`` per frame. The other arguments are :class:`PalletTracker`'s.
+    ``num_measured_points`` per frame. A fit whose own precision (information scaled by
+    its residual variance) puts the pitch's std above ``max_pitch_std`` (rad; 0.05 deg:
+    5 sigma = 0.25 deg) or the height's above ``max_z_std`` (m) is invalid ("too
+    imprecise"). The other arguments are :class:`PalletTracker`'s.
     """
 
-    def __init__(self, kinematics: TruckKinematics, sensors: Sequence[Sensor], **kwargs):
+    def __init__(
+        self,
+        kinematics: TruckKinematics,
+        sensors: Sequence[Sensor],
+        *,
+        max_pitch_std: float = math.radians(0.05),
+        max_z_std: float = 0.0006,
+        **kwargs,
+    ):
+        if not (max_pitch_std > 0 and max_z_std > 0):
+            raise ValueError("MultiSensorTracker: max_pitch_std and max_z_std must be > 0")
+        self.max_pitch_std, self.max_z_std = max_pitch_std, max_z_std
         sensors = tuple(sensors)
         if not sensors:
             raise ValueError("MultiSensorTracker: at least one sensor")
@@ -112,6 +131,7 @@ class MultiSensorTracker(PalletTracker):
         self._by_name = {s.name: s for s in sensors}
         self.base_kinematics = kinematics
         super().__init__(SensorKinematics(kinematics, sensors[0]), sensors[0].camera, **kwargs)
+        self._T_P_fork = se3.invert(self._T_fork_pallet)
 
     def reset(self) -> None:
         super().reset()
@@ -156,10 +176,17 @@ class MultiSensorTracker(PalletTracker):
             extent = _highest(extents)
             top = extent.top + c.load_margin
         box_fork = self.kinematics.pallet_box_fork(top, c.below_top, c.margin)
-        parts = []
+        parts, held_out = [], {}
         for i in inputs:
-            pts, _ = _sample(i, box_fork.expressed_in(i.T_S_fork, "S", check=False), self.num_points, self._rng, c.denoise, 4.0)
-            parts.append(_to_C(self._off_tines(pts, i.T_S_fork), i.T_C_S))
+            # the reference and, apart from it, the points the residual check's baseline is
+            # measured on: other pixels of the start frame (a crop with fewer pixels than
+            # both need is split 70/30, else the baseline would be the reference itself)
+            want = self.num_points + (self.num_measured_points if self.integrity.enabled else 0)
+            pts, _ = _sample(i, box_fork.expressed_in(i.T_S_fork, "S", check=False), want, self._rng, c.denoise, 4.0)
+            pts = _to_C(self._off_tines(pts, i.T_S_fork), i.T_C_S)
+            k = min(self.num_points, int(math.ceil(0.7 * pts.shape[0]))) if self.integrity.enabled else self.num_points
+            parts.append(pts[:k])
+            held_out[i.sensor.name] = pts[k:]
         points_C0 = np.concatenate(parts) if parts else np.empty((0, 3))
         if points_C0.shape[0] < self.gates.min_points:
             raise TooFewPoints(points_C0.shape[0], self.gates.min_points)
@@ -172,15 +199,14 @@ class MultiSensorTracker(PalletTracker):
             if T_C0_S is None:
                 T_C0_S = se3.invert(self.kinematics.T_o_rgbd(state0)) @ s.T_o_S(self.base_kinematics, state0)
             self._T_S0_P[s.name] = se3.invert(T_C0_S) @ T_C0_P
-        if self.integrity.enabled:  # a second sample of each start frame, as an update would crop it
-            rng = np.random.default_rng(self.seed + 1)
+        if self.integrity.enabled:  # how well each sensor's other start pixels fit the reference at the start pose
             for i in inputs:
-                box_S = self._track_box_P.expressed_in(self._T_S0_P[i.sensor.name], "S", check=False)
-                second, _ = _sample(i, box_S, self.num_measured_points, rng, c.denoise, 4.0)
-                second = _to_C(self._off_tines(second, i.T_S_fork), i.T_C_S)
-                self._baselines[i.sensor.name] = baseline_fit(
-                    ref, second, self.registration.fine_max_correspondence, self.registration.num_threads
-                )
+                b = baseline_fit(ref, held_out[i.sensor.name], self.registration.fine_max_correspondence, self.registration.num_threads)
+                if i.sensor.lidar is not None and not b.num_points >= _MIN_BASELINE_POINTS:
+                    # too sparse a sweep to hold points out: the yardstick is its range
+                    # noise, in the reference and in the frame
+                    b = Baseline(rmse=math.sqrt(2.0) * i.sensor.lidar.range_sigma, fitness=float("nan"), num_points=0)
+                self._baselines[i.sensor.name] = b
         for i in inputs:  # what each camera saw at start: later points of material it did not see are dropped
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
@@ -210,6 +236,22 @@ class MultiSensorTracker(PalletTracker):
         return replace(estimate, sensors=present, missing=missing, reason=reason)
 
     # ------------------------------------------------------------------ internals
+    def _judge(self, reg, state, T_C_fork, T_C_P_pred) -> TrackingEstimate:
+        estimate = super()._judge(reg, state, T_C_fork, T_C_P_pred)
+        if not estimate.valid:
+            return estimate
+        why = _imprecise(estimate, self.registration.free_indices, self.max_pitch_std, self.max_z_std)
+        if why is None:
+            return estimate
+        numbers = {k: getattr(estimate, k) for k in ("T_C_correction", "fitness", "inlier_rmse", "iterations", "converged",
+                                                       "num_measured", "num_reference", "information", "integrity")}
+        return TrackingEstimate.invalid(f"too imprecise: {why}", **numbers)
+
+    def _recrop_distance(self) -> float:
+        # the visibility and start-tines filters are placed at the guess: crop again around
+        # a fit that moved more than a few mm from it, so that they follow the pallet
+        return _RECROP_DISTANCE
+
     def _check(self, frames: Sequence[SensorFrame]) -> list[SensorFrame]:
         frames = list(frames)
         if not frames:
@@ -256,6 +298,10 @@ class MultiSensorTracker(PalletTracker):
                 if name in self._depth0:
                     pts = pts[seen_in_image(pts, T_S0_S, i.sensor.camera, self._depth0[name], _SEEN_TOLERANCE)]
             pts = self._off_tines(pts, i.T_S_fork)
+            # and off where the tines were at start, carried with the pallet: the reference
+            # has no material there (the underside of the deck, seen from below once the
+            # pallet rises off the tines)
+            pts = self._off_tines(pts, T_S_P @ self._T_P_fork)
             parts.append(_to_C(pts, i.T_C_S))
             b = self._baselines.get(name)
             if b is not None and math.isfinite(b.rmse):
@@ -269,8 +315,10 @@ class MultiSensorTracker(PalletTracker):
 
 def seen_in_image(points_S: np.ndarray, T_S0_S: np.ndarray, camera, depth0: np.ndarray, tolerance: float) -> np.ndarray:
     """Mask of the (N, 3) points (moved into the start camera frame by ``T_S0_S``, through
-    the guessed pallet pose) that the start image saw: in view, and within ``tolerance`` of
-    its depth at their pixel (not hidden behind other material, not in a no-return pixel).
+    the guessed pallet pose) that the start image could see: in view, and not more than
+    ``tolerance`` behind its depth at their pixel (hidden behind other material then), nor
+    in a pixel that returned nothing. One-sided: a point in front of the start depth
+    contradicts the guess, and it is kept so that the fit can correct the guess.
     A depth camera low on the chassis sees new material as the pallet moves past it (into
     the pockets, round the load's edges); the reference never had it, and it must not pull
     the fit nor inflate the residual check."""
@@ -283,8 +331,31 @@ def seen_in_image(points_S: np.ndarray, T_S0_S: np.ndarray, camera, depth0: np.n
     idx = np.flatnonzero(inside)
     d0 = depth0[vi[idx].astype(np.intp), ui[idx].astype(np.intp)]
     with np.errstate(invalid="ignore"):
-        keep[idx] = np.abs(z[idx] - d0) <= tolerance
+        keep[idx] = z[idx] <= d0 + tolerance  # not behind what the start image saw there (NaN: nothing seen)
     return keep
+
+
+def _imprecise(estimate: TrackingEstimate, free: np.ndarray, max_pitch_std: float, max_z_std: float) -> str | None:
+    """Why the fit's own precision cannot back it (None: it can): the standard deviation
+    of pitch or height, from the registration's information at the solution scaled by its
+    residual variance, above the limit. A sensor set that sees only vertical faces (a
+    chassis camera alone: height slides along them) or a sparse, noisy LiDAR alone fits
+    with a good fitness and a small residual, and is still no measurement of the pallet."""
+    free = list(free)
+    H = estimate.information[np.ix_(free, free)]
+    try:
+        cov = np.linalg.inv(H) * estimate.inlier_rmse**2
+    except np.linalg.LinAlgError:
+        return "degenerate information"
+    out = []
+    for name, limit, unit, scale in (("pitch", max_pitch_std, "deg", 180.0 / math.pi), ("z", max_z_std, "mm", 1000.0)):
+        k = DOF_NAMES.index(name)
+        if k not in free:
+            continue
+        std = math.sqrt(max(cov[free.index(k), free.index(k)], 0.0))
+        if not std <= limit:
+            out.append(f"{name} std {scale * std:.3g} {unit} > {scale * limit:.3g} {unit}")
+    return "; ".join(out) or None
 
 
 def _latest(frames: list[SensorFrame]) -> SensorFrame:

@@ -289,13 +289,18 @@ class PalletTracker:
         reg = register(ref, measured, T_C_P_guess, self.registration, T_C_P_pred)
         # The crop was placed at the guess; if the pallet turned out far from it, crop again
         # around the estimate so that the whole reference region takes part.
-        if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > 0.5 * self.crop_settings.track_margin:
+        if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > self._recrop_distance():
             measured2 = self._measure(points_C, reg.T_C_P, T_C_fork)
             if measured2.shape[0] >= gates.min_points:
                 measured = measured2
                 reg2 = register(ref, measured, reg.T_C_P, self.registration, T_C_P_pred)
                 reg = replace(reg2, iterations=reg.iterations + reg2.iterations)
         return self._judge(reg, state, T_C_fork, T_C_P_pred)
+
+    def _recrop_distance(self) -> float:
+        """A fit that moved the crop box's corners further than this from the guess is
+        cropped again around the fit (m)."""
+        return 0.5 * self.crop_settings.track_margin
 
     def _box_moved(self, T_C_P_a: np.ndarray, T_C_P_b: np.ndarray) -> float:
         corners = self._track_box_P.corners()
