@@ -16,6 +16,12 @@ every pass (``--passes``, default 4) so that load from other processes is shared
 - ``open3d``: the same pipeline (same crop, sampling, prediction, extraction) with Open3D's
   point-to-plane ICP (6-DoF, two stages, run to convergence) onto the same fixed reference
   and its normals; Open3D builds the target's KD-tree inside every ``registration_icp``;
+- ``mast-multi`` and ``two-sensor`` (issue 14, part 2): the
+  :class:`~palletrack.tracking.MultiSensorTracker` on the mast camera alone and on the mast
+  camera plus a depth camera on the chassis (mount ``o``, right of the pallet, looking up at
+  its front; same intrinsics and noise), both rendered with the surface ending at the
+  pallet's near face (a bed's edge) so that the chassis camera sees the pallet; what the
+  second sensor costs is ``two-sensor`` against ``mast-multi`` (same code, one sensor less);
 - ``naive``: the same pipeline and solver, but every frame's 40k-point crop is the ICP
   target: its KD-tree and normals are rebuilt every frame and the 7000-point reference is
   registered onto it.
@@ -46,9 +52,13 @@ import numpy as np
 import small_gicp
 
 from palletrack.config import load_config
-from palletrack.kinematics import make_camera, make_kinematics, se3
-from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, pallet_model
-from palletrack.tracking import IntegrityParams, PalletTracker, tracker_kwargs
+from palletrack.kinematics import make_camera, make_kinematics, make_sensors, se3
+from palletrack.synthetic import DepthNoise, bed_edge, descent_sequence, make_synthetic_camera, make_synthetic_sensor, pallet_model, render_sensors
+from palletrack.tracking import IntegrityParams, MultiSensorTracker, PalletTracker, SensorFrame, tracker_kwargs
+
+#: the bench's second sensor: a depth camera on the chassis, right of the pallet, looking up at its front
+MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
+CHASSIS = {"name": "chassis", "kind": "depth_camera", "mount": {"link": "o", "xyz_m": [0.45, -0.75, 0.40], "rpy_deg": [0, -25, 46]}}
 from palletrack.tracking.steps import build_reference, extract, register, sample_crop
 
 
@@ -154,6 +164,26 @@ class NaiveVariant(Variant):
         return super().update(points_C, state)
 
 
+class MultiVariant:
+    """A :class:`MultiSensorTracker` on pre-rendered clouds of its sensors (``clouds[k]``:
+    name -> cloud of frame k), driven like the others: ``start`` on frame 0, then
+    ``update`` on the frames in order (the points given are ignored)."""
+
+    def __init__(self, tracker: MultiSensorTracker, clouds: list[dict], names: list[str]):
+        self.t, self.clouds, self.names = tracker, clouds, names
+
+    def _frames(self, state):
+        return [SensorFrame(n, self.clouds[self.k][n], state) for n in self.names]
+
+    def start(self, points_C, state):
+        self.k = 0
+        self.t.start_frames(self._frames(state))
+
+    def update(self, points_C, state):
+        self.k += 1
+        return self.t.update_frames(self._frames(state))
+
+
 def stats(ms: list[float]) -> dict:
     a = np.asarray(ms)
     return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "hz": float(1000.0 / np.median(a))}
@@ -183,6 +213,14 @@ def main(argv=None) -> int:
           f"relative tilt {math.degrees(frames[-1].truth.relative_tilt):+.2f} deg")
     assert frames[0].points_C.shape == (576, 640, 3)
 
+    multi_cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
+    sensors = make_sensors(multi_cfg)
+    casters = {sn.name: make_synthetic_sensor(sn, DepthNoise(sigma_m=0.002), seed=k + 5) for k, sn in enumerate(sensors)}
+    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
+    t = time.perf_counter()
+    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    print(f"  mast + chassis camera, the surface ending at the pallet's near face: {time.perf_counter() - t:.1f} s")
+
     o3d, o3d_error = (None, "skipped with --no-open3d") if args.no_open3d else import_open3d()
     if o3d is None:
         print(f"open3d not available ({o3d_error}); run `make bench-deps` for the Open3D comparison")
@@ -193,6 +231,9 @@ def main(argv=None) -> int:
         kwargs = tracker_kwargs(c)
         make = lambda **changes: PalletTracker(kin, make_camera(c), **{**kwargs, **changes})
         variants = {"tracker": make(), "no-checks": make(integrity=IntegrityParams(enabled=False)), "naive": NaiveVariant(make())}
+        multi = lambda names: MultiVariant(MultiSensorTracker(kin, [sn for n in names for sn in sensors if sn.name == n], **kwargs), clouds, names)
+        variants["mast-multi"] = multi(["mast"])
+        variants["two-sensor"] = multi(["mast", "chassis"])
         if o3d is not None:
             o3d.utility.set_max_threads(threads)
             variants["open3d"] = Open3DVariant(make(), o3d)
@@ -210,7 +251,7 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     est = v.update(f.points_C, f.state)
                     times[name].append(1000.0 * (time.perf_counter() - t0))
-                    if name in ("tracker", "no-checks") and not est.valid:
+                    if name in ("tracker", "no-checks", "mast-multi", "two-sensor") and not est.valid:
                         invalid[name] += 1
                         continue
                     errs[name].append((abs(math.degrees(est.relative_tilt - f.truth.relative_tilt)),
@@ -220,10 +261,10 @@ def main(argv=None) -> int:
             results[f"{name}/{threads}"] = {**stats(times[name]), "max_tilt_err_deg": float(e[:, 0].max()),
                                             "max_height_err_mm": float(e[:, 1].max()), "invalid": invalid[name]}
 
-    print(f"\n{'variant':>8} {'threads':>7} {'median ms':>9} {'p95 ms':>7} {'Hz':>6} {'max |tilt err|':>14} {'max |height err|':>16}")
+    print(f"\n{'variant':>10} {'threads':>7} {'median ms':>9} {'p95 ms':>7} {'Hz':>6} {'max |tilt err|':>14} {'max |height err|':>16}")
     for key, r in results.items():
         name, threads = key.split("/")
-        print(f"{name:>8} {threads:>7} {r['median_ms']:9.2f} {r['p95_ms']:7.2f} {r['hz']:6.0f} {r['max_tilt_err_deg']:13.4f}° {r['max_height_err_mm']:14.3f}mm")
+        print(f"{name:>10} {threads:>7} {r['median_ms']:9.2f} {r['p95_ms']:7.2f} {r['hz']:6.0f} {r['max_tilt_err_deg']:13.4f}° {r['max_height_err_mm']:14.3f}mm")
     ours = results["tracker/2"]
     ratio = lambda name, th=2: (results[f"{name}/{th}"]["median_ms"] / results[f"tracker/{th}"]["median_ms"]) if f"{name}/{th}" in results else None
     print(f"\nratios of medians (variant / tracker): naive {ratio('naive', 1):.2f} (1 thread), {ratio('naive'):.2f} (2 threads)"
@@ -231,6 +272,10 @@ def main(argv=None) -> int:
     print(f"integrity checks: tracker / no-checks median {results['tracker/1']['median_ms'] / results['no-checks/1']['median_ms']:.3f} (1 thread), "
           f"{ours['median_ms'] / results['no-checks/2']['median_ms']:.3f} (2 threads); "
           f"{ours['median_ms'] - results['no-checks/2']['median_ms']:+.2f} ms per update with 2 threads")
+    second = lambda th: results[f"two-sensor/{th}"]["median_ms"] / results[f"mast-multi/{th}"]["median_ms"]
+    print(f"second sensor: two-sensor / mast-multi median {second(1):.3f} (1 thread), {second(2):.3f} (2 threads); "
+          f"{results['two-sensor/2']['median_ms'] - results['mast-multi/2']['median_ms']:+.2f} ms per update with 2 threads; "
+          f"mast-multi / tracker {ratio('mast-multi', 1):.3f} (1 thread), {ratio('mast-multi'):.3f} (2 threads)")
     print(f"goal: update() median <= 10 ms with 2 threads: {'met' if ours['median_ms'] <= 10.0 else 'NOT met'} ({ours['median_ms']:.2f} ms)")
     summary = {
         "update_median_ms": round(ours["median_ms"], 3),
@@ -250,6 +295,15 @@ def main(argv=None) -> int:
         "checks_cost_ms": round(ours["median_ms"] - results["no-checks/2"]["median_ms"], 3),
         "checks_ratio": round(ours["median_ms"] / results["no-checks/2"]["median_ms"], 3),
         "checks_ratio_1thread": round(results["tracker/1"]["median_ms"] / results["no-checks/1"]["median_ms"], 3),
+        "mast_multi_median_ms": round(results["mast-multi/2"]["median_ms"], 3),
+        "two_sensor_median_ms": round(results["two-sensor/2"]["median_ms"], 3),
+        "two_sensor_median_ms_1thread": round(results["two-sensor/1"]["median_ms"], 3),
+        "second_sensor_cost_ms": round(results["two-sensor/2"]["median_ms"] - results["mast-multi/2"]["median_ms"], 3),
+        "second_sensor_ratio": round(second(2), 3),
+        "second_sensor_ratio_1thread": round(second(1), 3),
+        "two_sensor_max_tilt_err_deg": round(results["two-sensor/2"]["max_tilt_err_deg"], 4),
+        "two_sensor_max_height_err_mm": round(results["two-sensor/2"]["max_height_err_mm"], 3),
+        "two_sensor_invalid_frames": results["two-sensor/2"]["invalid"],
         "max_tilt_err_deg": round(ours["max_tilt_err_deg"], 4),
         "max_height_err_mm": round(ours["max_height_err_mm"], 3),
         "invalid_frames": ours["invalid"],
