@@ -13,8 +13,13 @@ With ``--tall-loads`` it runs issue 14's study instead: tall loads (a 1.0 x 1.0 
 check's false alarms on the accuracy suite and detections on tall loads and on loads that
 moved on their pallet (docs/notes-track.md quotes its tables).
 
-Usage: ``.venv/bin/python bench/registration_study.py [--quick] [--tall-loads]``. The last
-line is JSON.
+With ``--sensors`` it runs issue 14's part 2: tall loads (1.2, 1.5, 1.8 m boxes) over the
+lift range seen by the mast camera alone, with a chassis depth camera, and with a chassis
+LiDAR (the configurations of ``tests/test_track_multi.py``), through the
+``MultiSensorTracker``; docs/tracker.md ("Several sensors") quotes its table.
+
+Usage: ``.venv/bin/python bench/registration_study.py [--quick] [--tall-loads | --sensors]``.
+The last line is JSON.
 """
 
 from __future__ import annotations
@@ -111,9 +116,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer cases (for a smoke run)")
     ap.add_argument("--tall-loads", action="store_true", help="issue 14: tall loads, adaptive crop, integrity checks")
+    ap.add_argument("--sensors", action="store_true", help="issue 14 part 2: tall loads seen by several sensors")
     args = ap.parse_args(argv)
     if args.tall_loads:
         return tall_load_study(args.quick)
+    if args.sensors:
+        return sensor_study(args.quick)
     cfg = load_config()
     kin = make_kinematics(cfg)
     p = cfg.pallet
@@ -371,6 +379,66 @@ def tall_load_study(quick: bool) -> int:
         "moved_by_motion": by_motion(moved),
     }
     print(json.dumps({"tall_table": summary_rows, "checks": result}))
+    return 0
+
+
+def sensor_study(quick: bool) -> int:
+    """Worst valid errors and invalid frames per load height, fork height at start and
+    sensor set, on issue 14's descent (8 frames, simulator-like noise)."""
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
+    from test_track_multi import CHASSIS, LIDAR, MAST  # the tested mounts, one home
+
+    from palletrack.kinematics import make_sensors
+    from palletrack.synthetic import LidarNoise, make_synthetic_sensor, sensor_clouds
+    from palletrack.tracking import MultiSensorTracker, SensorFrame
+
+    cfg = load_config(overrides={"sensors": [MAST, CHASSIS, LIDAR]})
+    kin, sensors = make_kinematics(cfg), make_sensors(cfg)
+    p = cfg.pallet
+    noise = DepthNoise.like_simulator(cfg)
+    sets = {"mast": ["mast"], "mast+chassis cam": ["mast", "chassis"], "mast+chassis lidar": ["mast", "lidar"],
+            "chassis cam": ["chassis"], "chassis lidar": ["lidar"]}
+    heights = (1.8,) if quick else (1.2, 1.5, 1.8)
+    starts = (0.3, 1.4) if quick else (0.3, 0.8, 1.4)
+    print("== several sensors: a 1.0 x 1.0 m box on the pallet; the fork lowers 0.2 m and tilts to -3 deg while the pallet")
+    print("   pivots on its far edge to -2.8 deg, 8 frames, simulator-like noise; per sensor set: worst |tilt err| / |height err|")
+    print("   of a valid estimate, invalid frames (of 7)")
+    print(f"{'load m':>6} {'fork m':>6} | " + " | ".join(f"{k:>26}" for k in sets))
+    rows, worst_any = [], {k: 0.0 for k in sets}
+    for H in heights:
+        model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, H))
+        for h0 in starts:
+            frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), model, p.height_m, h0, 8, "pivot"))
+            casters = {s.name: make_synthetic_sensor(s, noise if s.camera is not None else LidarNoise(0.01), seed=k + 3)
+                       for k, s in enumerate(sensors)}
+            clouds = sensor_clouds(kin, sensors, casters, model, frames)
+            cells, row = [], {"load_m": H, "fork_m": h0}
+            for label, names in sets.items():
+                order = [s for n in names for s in sensors if s.name == n]
+                tracker = MultiSensorTracker(kin, order, **tracker_kwargs(cfg))
+                try:
+                    tracker.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
+                except ValueError as exc:
+                    cells.append(f"{'start: too few points':>26}")
+                    row[label] = {"start_failed": str(exc)}
+                    continue
+                errs, invalid = [], 0
+                for k in range(1, len(frames)):
+                    e = tracker.update_frames([SensorFrame(n, clouds[k][n], frames[k].state) for n in names])
+                    if e.valid:
+                        t = frames[k].truth
+                        errs.append((abs(math.degrees(e.relative_tilt - t.relative_tilt)), abs(1000 * (e.height_offset - t.height_offset))))
+                    else:
+                        invalid += 1
+                w = np.max(errs, axis=0) if errs else (float("nan"), float("nan"))
+                worst_any[label] = max(worst_any[label], float(w[0]) if errs else 0.0)
+                cells.append(f"{w[0]:8.3f}° {w[1]:7.2f}mm {invalid:3d}/7")
+                row[label] = {"worst_tilt_deg": float(w[0]), "worst_height_mm": float(w[1]), "invalid": invalid}
+            print(f"{H:6.1f} {h0:6.1f} | " + " | ".join(f"{c:>26}" for c in cells), flush=True)
+            rows.append(row)
+    for label, w in worst_any.items():
+        print(f"   {label}: worst valid |tilt err| {w:.3f} deg ({'OK' if w <= 0.25 else 'ABOVE'} 0.25 deg)")
+    print(json.dumps({"sensor_table": rows, "worst_valid_tilt_deg": worst_any}))
     return 0
 
 

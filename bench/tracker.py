@@ -53,7 +53,7 @@ import small_gicp
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, make_sensors, se3
-from palletrack.synthetic import DepthNoise, bed_edge, descent_sequence, make_synthetic_camera, make_synthetic_sensor, pallet_model, render_sensors
+from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, make_synthetic_sensor, pallet_model, sensor_clouds
 from palletrack.tracking import IntegrityParams, MultiSensorTracker, PalletTracker, SensorFrame, tracker_kwargs
 
 #: the bench's second sensor: a depth camera on the chassis, right of the pallet, looking up at its front
@@ -216,9 +216,8 @@ def main(argv=None) -> int:
     multi_cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
     sensors = make_sensors(multi_cfg)
     casters = {sn.name: make_synthetic_sensor(sn, DepthNoise(sigma_m=0.002), seed=k + 5) for k, sn in enumerate(sensors)}
-    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
     t = time.perf_counter()
-    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    clouds = sensor_clouds(kin, sensors, casters, model, frames)
     print(f"  mast + chassis camera, the surface ending at the pallet's near face: {time.perf_counter() - t:.1f} s")
 
     o3d, o3d_error = (None, "skipped with --no-open3d") if args.no_open3d else import_open3d()

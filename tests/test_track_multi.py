@@ -14,7 +14,7 @@ import pytest
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_kinematics, make_sensors
-from palletrack.synthetic import DepthNoise, bed_edge, make_synthetic_camera, make_synthetic_sensor, pallet_model, render_sensors, tall_load_descent
+from palletrack.synthetic import DepthNoise, make_synthetic_camera, make_synthetic_sensor, pallet_model, sensor_clouds, tall_load_descent
 from palletrack.tracking import MalformedInput, MultiSensorTracker, SensorFrame, TrackerNotStarted, make_multi_tracker, tracker_kwargs
 
 MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
@@ -36,9 +36,7 @@ def _descent(rig, load_height, start_height, n=8):
     model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, load_height))
     frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), model, p.height_m, start_height, n, "pivot"))
     casters = {s.name: make_synthetic_sensor(s, noise, seed=k + 3) for k, s in enumerate(sensors)}
-    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
-    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
-    return frames, clouds
+    return frames, sensor_clouds(kin, sensors, casters, model, frames)
 
 
 def _run(rig, frames, clouds, names, drop=None):
@@ -137,8 +135,7 @@ def test_mast_camera_and_chassis_lidar_within_tolerance_lidar_alone_never_wrong(
     model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, 1.8))
     frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), model, p.height_m, 0.3, 6, "pivot"))
     casters = {"mast": make_synthetic_sensor(sensors[0], noise, seed=3), "lidar": make_synthetic_sensor(sensors[1], LidarNoise(0.01), seed=4)}
-    edge = kin.T_o_pallet(frames[0].state)[0, 3] - p.length_m / 2.0
-    clouds = [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    clouds = sensor_clouds(kin, sensors, casters, model, frames)
     assert clouds[0]["lidar"].ndim == 2 and clouds[0]["lidar"].shape[0] > 1000
     rig = (cfg, kin, sensors)
     both = _run(rig, frames, clouds, ["mast", "lidar"])

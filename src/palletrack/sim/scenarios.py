@@ -181,3 +181,16 @@ register(Scenario(
      "sim.bed.angle_with_loads_deg": 2.0, "sim.bed.angle_with_pallet_deg": 3.0, "sim.load.kind": "cabbage_cage"},
     seed=23,
 ))
+
+# --- tall loads (issue 14): carton stacks of 1.2, 1.5 and 1.8 m -----------------------------
+# The mast camera alone (the controller's sensor); the chassis depth camera of
+# docs/tracker.md ("A second sensor") can be added with --set, and the simulator renders it
+# (sim.rig), but the controller's tracking loop does not take several sensors yet.
+for height in (1.2, 1.5, 1.8):
+    register(Scenario(
+        f"tall-carton-{height:g}",
+        f"a {height:g} m carton stack (500 kg) onto a floor inclined 3 deg 'up'; mast camera; proposed controller",
+        {**_PAPER_COMMON, "sim.surface.kind": "floor", "sim.surface.direction": "up", "sim.floor.angle_deg": 3.0,
+         "sim.load.kind": "carton", "sim.load.carton.size_m": [1.0, 1.0, height]},
+        seed=30 + int(10 * height),
+    ))

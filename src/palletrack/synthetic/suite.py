@@ -7,7 +7,8 @@
   cases with pivots at the near edge, centre or far edge and a little roll);
   :func:`displaced_frame` renders one.
 - :func:`tall_load_descent`: issue 14's tall-load descent: the fork lowers 0.2 m and
-  tilts to -3 deg while the pallet pivots on its far bottom edge to -2.8 deg.
+  tilts to -3 deg while the pallet pivots on its far bottom edge to -2.8 deg;
+  :func:`sensor_clouds`: the same frames seen by every configured sensor.
 """
 
 from __future__ import annotations
@@ -20,9 +21,17 @@ import numpy as np
 from ..kinematics import ForkState, TruckKinematics
 from .camera import SyntheticDepthCamera
 from .scene import SceneModel, displaced_pallet_pose, ground_plane, support_plane
+from .sensors import bed_edge, render_sensors
 from .sequence import SyntheticFrame, descent_sequence, ground_truth
 
-__all__ = ["ACCURACY_CORNERS", "accuracy_random_cases", "displaced_frame", "TALL_LOAD_MODES", "tall_load_descent"]
+__all__ = [
+    "ACCURACY_CORNERS",
+    "accuracy_random_cases",
+    "displaced_frame",
+    "TALL_LOAD_MODES",
+    "tall_load_descent",
+    "sensor_clouds",
+]
 
 #: (descent m, tilt change deg, relative pitch deg, height offset m): the corners of the
 #: accuracy range and its centre.
@@ -116,3 +125,11 @@ def tall_load_descent(
         kin, camera, model, pallet_height, start_height=start_height, descent=0.2, speed=speed, rate_hz=rate_hz,
         surface_pitch=math.radians(-2.8), tilt_follow=3.0 / 2.8, **TALL_LOAD_MODES[mode],
     )
+
+
+def sensor_clouds(kin: TruckKinematics, sensors, casters: dict, model: SceneModel, frames: list[SyntheticFrame]) -> list[dict]:
+    """Each frame seen by every sensor (name -> cloud), the surface ending at the pallet's
+    near face at the first frame (a bed's edge: a sensor low on the chassis sees the pallet
+    over it rather than the bed's underside)."""
+    edge = kin.T_o_pallet(frames[0].state)[0, 3] - kin.pallet.length / 2.0
+    return [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
