@@ -11,7 +11,7 @@ y or yaw error would move pitch and z through the information's coupling.
 With ``--tall-loads`` it runs issue 14's study instead: tall loads (a 1.0 x 1.0 m box of
 1.0-1.8 m) over the lift range, the fixed crop against the adaptive one, and each integrity
 check's false alarms on the accuracy suite and detections on tall loads and on loads that
-moved on their pallet (docs/notes-track.md quotes its tables).
+moved on their pallet (docs/tracker.md, "Tall loads", quotes its tables).
 
 With ``--sensors`` it runs issue 14's part 2: tall loads (1.2, 1.5, 1.8 m boxes) over the
 lift range seen by the mast camera alone, with a chassis depth camera, and with a chassis

@@ -293,7 +293,8 @@ def test_every_scenario_builds_settles_and_holds_still(name):
     assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 1e-3
     assert obs.truth.limit_switch and not obs.truth.touched_down
     assert obs.truth.max_penetration < 1e-3
-    assert obs.frame is not None and np.isfinite(obs.frame.points_C[..., 2]).mean() > 0.5
+    # (a tall load's top lies inside the mast camera's 0.5 m minimum range: fewer valid pixels)
+    assert obs.frame is not None and np.isfinite(obs.frame.points_C[..., 2]).mean() > (0.25 if name.startswith("tall-") else 0.5)
     env.close()
 
 
