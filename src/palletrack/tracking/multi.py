@@ -36,6 +36,7 @@ from .crop import LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
+from .placement import nominal_placement
 from .observability import DOF_NAMES
 from .reference import build_reference
 from .sampling import crop, downsample, sample_crop_with_share
@@ -131,7 +132,7 @@ class MultiSensorTracker(PalletTracker):
         self._by_name = {s.name: s for s in sensors}
         self.base_kinematics = kinematics
         super().__init__(SensorKinematics(kinematics, sensors[0]), sensors[0].camera, **kwargs)
-        self._T_P_fork = se3.invert(self._T_fork_pallet)
+        self._T_P_fork = se3.invert(self.kinematics.T_fork_pallet)
 
     def reset(self) -> None:
         super().reset()
@@ -164,7 +165,7 @@ class MultiSensorTracker(PalletTracker):
         c = self.crop_settings
         state0 = _latest(frames).state
         T_C0_fork = self.kinematics.T_C_fork(state0)
-        T_C0_P = T_C0_fork @ self._T_fork_pallet
+        T_C0_P = T_C0_fork @ self.kinematics.T_fork_pallet  # the nominal placement (no placement step here)
         inputs = [self._input(f, T_C0_fork, state0, None) for f in frames]
         top, extent = c.above_top, None
         if c.adaptive:
@@ -211,6 +212,7 @@ class MultiSensorTracker(PalletTracker):
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
         self._state0 = state0
+        self._placement = nominal_placement(self.kinematics, "not measured by the multi-sensor tracker")
         self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_pallet(state0))
 
     def update_frames(self, frames: Sequence[SensorFrame], *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate:
