@@ -404,7 +404,7 @@ def sensor_study(quick: bool) -> int:
     print("   pivots on its far edge to -2.8 deg, 8 frames, simulator-like noise; per sensor set: worst |tilt err| / |height err|")
     print("   of a valid estimate, invalid frames (of 7)")
     print(f"{'load m':>6} {'fork m':>6} | " + " | ".join(f"{k:>26}" for k in sets))
-    rows, worst_any = [], {k: 0.0 for k in sets}
+    rows, worst_any, any_valid = [], {k: 0.0 for k in sets}, {k: False for k in sets}
     for H in heights:
         model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="box", load_size=(1.0, 1.0, H))
         for h0 in starts:
@@ -432,11 +432,15 @@ def sensor_study(quick: bool) -> int:
                         invalid += 1
                 w = np.max(errs, axis=0) if errs else (float("nan"), float("nan"))
                 worst_any[label] = max(worst_any[label], float(w[0]) if errs else 0.0)
+                any_valid[label] |= bool(errs)
                 cells.append(f"{w[0]:8.3f}° {w[1]:7.2f}mm {invalid:3d}/7")
                 row[label] = {"worst_tilt_deg": float(w[0]), "worst_height_mm": float(w[1]), "invalid": invalid}
             print(f"{H:6.1f} {h0:6.1f} | " + " | ".join(f"{c:>26}" for c in cells), flush=True)
             rows.append(row)
     for label, w in worst_any.items():
+        if not any_valid[label]:
+            print(f"   {label}: no valid estimate")
+            continue
         print(f"   {label}: worst valid |tilt err| {w:.3f} deg ({'OK' if w <= 0.25 else 'ABOVE'} 0.25 deg)")
     print(json.dumps({"sensor_table": rows, "worst_valid_tilt_deg": worst_any}))
     return 0

@@ -96,16 +96,6 @@ class SensorConfig(ConfigModel):
             raise ValueError(f"sensor {self.name!r}: a depth_camera takes camera:, not lidar:")
         return self
 
-    @property
-    def rate_hz(self) -> float:
-        """Frames (sweeps) per second; a depth camera without its own ``camera:`` has none
-        here (use :func:`configured_sensors`, which fills it in)."""
-        if self.lidar is not None:
-            return self.lidar.rate_hz
-        if self.camera is None:
-            raise ValueError(f"sensor {self.name!r}: intrinsics not filled in (use configured_sensors)")
-        return self.camera.rate_hz
-
 
 def sensor_problems(sensors: tuple[SensorConfig, ...]) -> list[str]:
     """Cross-checks of the list (the tree reports them as ``sensors: ...``)."""
