@@ -238,6 +238,13 @@ class PalletTracker:
         check_state(state)
         if prior_T_o_pallet is not None:
             prior_T_o_pallet = check_pose(prior_T_o_pallet, "prior_T_o_pallet")
+        return self._track(points_C, state, prior_T_o_pallet, t0)
+
+    # ------------------------------------------------------------------ internals
+    def _track(self, source, state: ForkState, prior_T_o_pallet: np.ndarray | None, t0: float) -> TrackingEstimate:
+        """``update`` after its checks. ``source`` is what :meth:`_measure` crops: here the
+        frame's points in C (:class:`~palletrack.tracking.multi.MultiSensorTracker` passes
+        the frames of several sensors)."""
         ref = self.reference  # raises before start
         T_C_fork = self.kinematics.T_C_fork(state)
         T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior_T_o_pallet)
@@ -249,7 +256,7 @@ class PalletTracker:
         estimate = None
         flagged = None  # the first fit that met the gates but failed an integrity check
         for T_C_P_guess in guesses:
-            estimate = self._attempt(points_C, state, T_C_fork, T_C_P_pred, T_C_P_guess)
+            estimate = self._attempt(source, state, T_C_fork, T_C_P_pred, T_C_P_guess)
             if estimate.valid:
                 break
             if flagged is None and estimate.integrity.checks:
@@ -263,7 +270,6 @@ class PalletTracker:
             self._T_fork_P_last = se3.invert(T_C_fork) @ warm.T_C_correction @ T_C_P_pred
         return _with_elapsed(estimate, time.perf_counter() - t0)
 
-    # ------------------------------------------------------------------ internals
     def _off_tines(self, points_C: np.ndarray, T_C_fork: np.ndarray, *, mask: bool = False) -> np.ndarray:
         g = self.kinematics.geometry
         keep = off_tines(points_C, T_C_fork, g.tine_length, g.tine_width, g.tine_thickness, g.tine_spacing)
@@ -304,13 +310,18 @@ class PalletTracker:
         reg = register(ref, measured, T_C_P_guess, self.registration, T_C_P_pred)
         # The crop was placed at the guess; if the pallet turned out far from it, crop again
         # around the estimate so that the whole reference region takes part.
-        if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > 0.5 * self.crop_settings.track_margin:
+        if reg.reason is None and self._box_moved(T_C_P_guess, reg.T_C_P) > self._recrop_distance():
             measured2 = self._measure(points_C, reg.T_C_P, T_C_fork)
             if measured2.shape[0] >= gates.min_points:
                 measured = measured2
                 reg2 = register(ref, measured, reg.T_C_P, self.registration, T_C_P_pred)
                 reg = replace(reg2, iterations=reg.iterations + reg2.iterations)
         return self._judge(reg, state, T_C_fork, T_C_P_pred)
+
+    def _recrop_distance(self) -> float:
+        """A fit that moved the crop box's corners further than this from the guess is
+        cropped again around the fit (m)."""
+        return 0.5 * self.crop_settings.track_margin
 
     def _box_moved(self, T_C_P_a: np.ndarray, T_C_P_b: np.ndarray) -> float:
         corners = self._track_box_P.corners()
