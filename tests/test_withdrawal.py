@@ -65,10 +65,10 @@ def test_a_growing_drag_halts_within_the_votes(rate_mm):
 
 def test_odometry_that_stops_counting_halts_as_further():
     """Frozen odometry: the prior stays put while the truck backs away, so the pallet seems
-    to move away by the travel (10 mm per estimate)."""
-    reasons = feed([0.0, 0.001, -0.001] + [0.01 * k for k in range(1, 10)])
+    to move away by the travel (11 mm per estimate): halted at the first estimate past 30 mm."""
+    reasons = feed([0.0, 0.001, -0.001] + [0.011 * k for k in range(1, 10)])
     halted = next(i for i, r in enumerate(reasons) if r)
-    assert halted == 3 + 4 and "odometry frozen or slipping" in reasons[halted]  # 40 mm > 30 mm, twice
+    assert halted == 3 + 2 and "odometry frozen or slipping" in reasons[halted]  # 33 mm
 
 
 #: The sweep's run 7 (code at main ac742a4 halted it 0.5 s into the withdrawal, 0.62 mm of true drag).

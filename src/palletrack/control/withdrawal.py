@@ -18,14 +18,16 @@ moved by the odometry since (:meth:`WithdrawalMonitor.prior`). The tracker regis
 frame around that prediction; the difference along x of o between estimate and prediction,
 counted from the median of the first ``ZERO_ESTIMATES`` withdrawal estimates' (registering
 around the resting prior and around the fork-carried prediction, the anchor's path, differ
-by a few mm on a bare deck), says who is wrong when ``VOTES[0]`` of the last ``VOTES[1]``
-estimates agree (one noisy estimate does not halt; a drag or an odometry error grows), or
-at once when one estimate is past twice the threshold:
+by a few mm on a bare deck), says who is wrong:
 
-- the pallet **closer** to the truck than predicted by more than ``withdraw_drag_halt``:
-  it follows the fork (drag starting), or odometry over-reports;
-- **further** than predicted by more than ``withdraw_odometry_disagreement``: the truck
-  moved more than odometry says (odometry frozen or slipping).
+- the pallet **closer** to the truck than predicted by more than ``withdraw_drag_halt`` in
+  ``VOTES[0]`` of the last ``VOTES[1]`` estimates: it follows the fork (drag starting), or
+  odometry over-reports. One estimate is not enough: the threshold is a few times the
+  estimate's noise. Nor is one far past it: with odometry under-reporting the prior drifts
+  off the pallet and registration can lock onto the next deck board (estimates 112-121 mm
+  "closer" in paper-truck-2 with ``odometry_scale=0.5``);
+- **further** than predicted by more than ``withdraw_odometry_disagreement`` (tens of times
+  the noise), at once: the truck moved more than odometry says (odometry frozen or slipping).
 
 Measured (the sweep's fault-free false alarm, ``tests/test_withdrawal.py``): with 3.8 mm
 depth noise at 28.6 Hz one estimate's offset scatters by about 1.5 mm, single ones reach
@@ -137,14 +139,12 @@ class WithdrawalMonitor:
             self._first.append(dx)
         dx -= float(np.median(self._first)) if self._first else 0.0
         self._sides.append(-1 if dx < -p.withdraw_drag_halt else (1 if dx > p.withdraw_odometry_disagreement else 0))
-        # one estimate past twice a threshold is not noise (sigma ~1.5 mm at most): at once
-        need = 1 if dx < -2.0 * p.withdraw_drag_halt or dx > 2.0 * p.withdraw_odometry_disagreement else VOTES[0]
-        if self._sides.count(-1) >= need:
+        if self._sides.count(-1) >= VOTES[0]:
             return (
                 f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it: it follows the fork "
                 "(drag starting) or odometry over-reports"
             )
-        if self._sides.count(1) >= need:
+        if self._sides[-1] == 1:
             return (
                 f"the pallet is {1000 * dx:.1f} mm further from the truck than odometry puts it: the truck moved more "
                 "than odometry says (odometry frozen or slipping)"
