@@ -383,8 +383,8 @@ def test_a_pallet_following_the_fork_stops_the_truck_within_a_frame_of_the_thres
             on_step=_fault_at_withdrawal(ctl, lambda w: setattr(w, "stuck_to_fork", True)))
     assert r.phases[-1] is Phase.HALTED and "drag starting" in ctl.halt_reason, ctl.events
     assert stopped_after(r, halt_time(ctl))
-    # the zero is the median of the first three withdrawal frames (2 mm a frame, already
-    # dragged: -1.5 mm measured); two frames past the threshold after it halt
+    # counted from the anchor (no zero): two frames past the threshold halt, the second
+    # one frame's travel (2 mm) after the first
     frame = ctl.params.withdraw_speed * 0.02
     assert world.dragged <= ctl.params.withdraw_drag_halt + 2 * frame + 1e-9
 

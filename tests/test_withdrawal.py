@@ -3,8 +3,8 @@
 The fault-free series is the one the sweep's false alarm produced (flat-carton on a bed 2.59
 deg down, fast mode, 3.8 mm depth noise, 28.6 Hz, 111 ms tracker latency, seed 951025; the
 x offset of each withdrawal estimate from its prior, in mm, over the first 1.8 s, true drag
-below 1.1 mm): a single first estimate as the zero and a single estimate past 4 mm halted it
-at the third estimate.
+below 1.1 mm): a single first estimate as the zero (the code then) and a single estimate
+past 4 mm halted it at the third estimate.
 """
 
 from __future__ import annotations
@@ -50,14 +50,13 @@ def test_one_noisy_estimate_past_the_threshold_does_not_halt_two_do():
 
 @pytest.mark.parametrize("rate_mm", [1.0, 3.0])
 def test_a_growing_drag_halts_within_the_votes(rate_mm):
-    """The pallet following the fork by ``rate_mm`` per estimate after a noisy zero: it halts
-    at most ``VOTES[0] - 1`` estimates after the first one past the threshold."""
+    """The pallet following the fork by ``rate_mm`` per estimate from the first (noisy)
+    estimate: it halts at most ``VOTES[0] - 1`` estimates after the first one past the
+    threshold, nothing of the drag taken as a zero."""
     rng = np.random.default_rng(0)
-    zero = rng.normal(0.0, 0.0015, 3)
-    drag = -np.arange(1, 40) * rate_mm / 1000
-    series = np.concatenate([zero, drag + rng.normal(0.0, 0.0005, drag.size)])
+    series = -np.arange(1, 40) * rate_mm / 1000 + rng.normal(0.0, 0.0005, 39)
     reasons = feed(series)
-    first_past = next(i for i, dx in enumerate(series) if dx - np.median(zero) < -PARAMS.withdraw_drag_halt)
+    first_past = next(i for i, dx in enumerate(series) if dx < -PARAMS.withdraw_drag_halt)
     halted = next(i for i, r in enumerate(reasons) if r)
     assert first_past <= halted <= first_past + VOTES[0] - 1
     assert "follows the fork" in reasons[halted]
@@ -89,7 +88,7 @@ def test_the_sweeps_false_alarm_run_withdraws_until_the_pallet_really_moves():
     """Closed loop, the physics as judge. This pallet does start to slide with the fork (run
     without the pallet check it ends ``dragged``, 5.3 mm): the check must not halt at the
     start of the withdrawal, and must halt before the drag limit (measured: halted after
-    0.49 m of withdrawal, 2.4 mm of true drag then, 2.9 mm at the end)."""
+    0.64 m of withdrawal, 3.1 mm of true drag then, 3.7 mm at the end)."""
     from palletrack.experiments.runner import run_scenario
 
     rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=SWEEP_RUN_7).record

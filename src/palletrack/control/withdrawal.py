@@ -15,10 +15,12 @@ down, so backing out goes up). What is watched, every truck state:
 And every camera frame, the pallet: it now rests on the surface, so its predicted pose is
 its last estimated pose before withdrawal, fixed in the world, seen from a chassis that
 moved by the odometry since (:meth:`WithdrawalMonitor.prior`). The tracker registers the
-frame around that prediction; the difference along x of o between estimate and prediction,
-counted from the median of the first ``ZERO_ESTIMATES`` withdrawal estimates' (registering
-around the resting prior and around the fork-carried prediction, the anchor's path, differ
-by a few mm on a bare deck), says who is wrong:
+frame around that prediction; the difference along x of o between estimate and prediction
+says who is wrong. It needs no zero: the anchor (the mean of the aligned estimates, made
+around the fork-carried prediction) and the withdrawal's estimates (around the resting
+prior) agree within the noise -- the same ALIGNING frame registered both ways differs by
+-0.7..+1.2 mm in paper-truck-3 and -0.5..+0.6 mm in paper-truck-2 (bare deck), the first
+withdrawal estimates lie within 2.3 mm of the anchor:
 
 - the pallet **closer** to the truck than predicted by more than ``withdraw_drag_halt`` in
   ``VOTES[0]`` of the last ``VOTES[1]`` estimates: it follows the fork (drag starting), or
@@ -31,7 +33,7 @@ by a few mm on a bare deck), says who is wrong:
 
 Measured (the sweep's fault-free false alarm, ``tests/test_withdrawal.py``): with 3.8 mm
 depth noise at 28.6 Hz one estimate's offset scatters by about 1.5 mm, single ones reach
-4-5 mm; a single first estimate as the zero (+2.0 mm there) and a single estimate past
+4-5 mm; a single first estimate as a zero (+2.0 mm there) and a single estimate past
 4 mm halted a run 0.5 s into its withdrawal with 0.6 mm of true drag.
 """
 
@@ -50,7 +52,6 @@ __all__ = ["WithdrawalMonitor"]
 
 _MIN_PROGRESS = 0.005  # m of odometry that count as "advancing"
 _SPEED_WINDOW = 0.4  # s over which odometry speed is judged
-ZERO_ESTIMATES = 3  # the zero of the pallet check: the median of this many first offsets
 VOTES = (2, 3)  # halt when this many of the last so many estimates are past a threshold
 
 
@@ -76,7 +77,6 @@ class WithdrawalMonitor:
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
         self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
-        self._first: list[float] = []  # the first plausible x offsets from the prior (the zero: their median)
         self._sides: deque[int] = deque(maxlen=VOTES[1])  # -1 closer, +1 further, 0 within, per estimate
 
     def withdrawn(self, s: ForkState) -> float:
@@ -134,10 +134,6 @@ class WithdrawalMonitor:
         """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None."""
         p = self.params
         dx = float(est.T_o_pallet[0, 3] - prior_T_o_pallet[0, 3])
-        # A first offset beyond twice the drag threshold is not believed as part of the zero.
-        if len(self._first) < ZERO_ESTIMATES and -2.0 * p.withdraw_drag_halt <= dx <= p.withdraw_odometry_disagreement:
-            self._first.append(dx)
-        dx -= float(np.median(self._first)) if self._first else 0.0
         self._sides.append(-1 if dx < -p.withdraw_drag_halt else (1 if dx > p.withdraw_odometry_disagreement else 0))
         if self._sides.count(-1) >= VOTES[0]:
             return (
