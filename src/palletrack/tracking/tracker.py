@@ -1,8 +1,9 @@
 """The pallet tracker: one call per frame.
 
 ``start(points_C, state)`` at the beginning of the descent measures where the pallet sits
-on the fork (:mod:`~palletrack.tracking.placement`) and the load's extent, keeps the cropped, downsampled pallet and load as the reference (KD-tree and normals built
-once) and measures how well the frame fits its own reference (the integrity baseline);
+on the fork (:mod:`~palletrack.tracking.placement`) and the load's extent, keeps the
+cropped, downsampled pallet and load as the reference (KD-tree and normals built once) and
+measures how well the frame fits its own reference (the integrity baseline);
 ``update(points_C, state)`` predicts where the fork has carried it (or takes the resting
 pallet's pose, ``prior_T_o_pallet``), crops the frame around that prediction, registers the
 crop onto the reference, judges the fit (gates, then the integrity checks) and returns a
@@ -157,7 +158,8 @@ class PalletTracker:
 
     def start_box_C(self, state: ForkState) -> OrientedBox:
         """The box searched at ``start`` (the pallet's column with adaptive cropping), in the
-        camera frame, for a fork state."""
+        camera frame, for a fork state, at the configured placement (``start`` moves it onto
+        the measured one)."""
         return self._start_box_fork.expressed_in(self.kinematics.T_C_fork(state), "C", check=False)
 
     def track_box_C(self, T_C_P: np.ndarray) -> OrientedBox:
