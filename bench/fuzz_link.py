@@ -1,23 +1,25 @@
-"""Fuzz the truck side of the link: random and mutated packets at a running fake truck.
+"""Fuzz the truck side of the link: random and mutated packets at a running truck.
 
-The fake truck of ``bench/link.py`` runs as a separate process. Two phases, each against a
-fresh truck:
+``--target truck-sim`` (the default): a ``palletrack truck-sim paper-sim-1`` in its own
+process, paced to the clock. Two phases against the same truck:
 
-- **alone**: no controller. Every packet sent is bad, so the truck must count every one as
-  rejected, never arm and never move.
-- **live**: a fake controller drives the truck at 50 Hz while bad packets arrive both from a
-  stranger's socket and from the controller's own socket (replays of its real commands,
-  newer sequence numbers with older sender times, and everything of the alone phase). The
-  truck must reject every bad packet and accept exactly the commands the controller sent.
+- **alone**: no controller yet. Every packet is bad (:mod:`fuzz_packets`); the truck must
+  count every one as rejected and never take a first command from any of them.
+- **live**: a controller (here, in a thread) arms the truck with stop commands and keeps it
+  holding still at 50 Hz, while bad packets arrive both from a stranger's socket and from the
+  controller's own (replays, time going backwards, valid motion commands from the stranger,
+  and everything of the alone phase). Then the controller ends the episode (phase DONE).
 
-Every packet is bad by construction, not by asking the codec: random bytes, 1-4 flipped bits
-or a burst of up to 32 (CRC-32 catches all of them at these lengths), truncations and
-extensions, one field set to a bad value under a correct CRC (NaN, infinities, out of range,
-unknown phase, bool byte not 0/1, reserved bytes or status bits set, wrong magic, version or
-type), valid messages of the wrong direction, and in the live phase replays, time going
-backwards and valid commands from a stranger.
+Judged from the truck-sim's own ``results.json``: its exit status, its rejection counters (by
+reason) against the packets sent, the commands it accepted against those the controller sent,
+its socket's kernel drops (``/proc/net/udp``), and the simulator's ground truth over the whole
+episode: the fork's height and tilt and the chassis' position must not have changed
+(every bad packet asks for motion).
 
-    .venv/bin/python bench/fuzz_link.py [--packets 100000] [--seed 0] [--rate 20000]
+``--target fake``: the same two phases, each against a fresh fake truck of ``bench/link.py``
+(no MuJoCo; seconds instead of a minute).
+
+    .venv/bin/python bench/fuzz_link.py [--packets 100000] [--seed 0] [--rate R] [--target truck-sim|fake]
 
 Prints a summary; the last line is one JSON object with the counts. Exits 1 if any check fails.
 """
@@ -26,127 +28,136 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import random
 import socket
-import struct
 import sys
+import tempfile
 import threading
 import time
 from collections import Counter
-from dataclasses import replace
+from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import link as bench_link  # noqa: E402  (bench/link.py: the fake truck and controller)
+from fuzz_packets import Pacer, bad_packet, live_packet, template_command  # noqa: E402
 
-from palletrack.link import LAYOUT, ForkCommand, LinkPhase, MessageType, TruckState, encode  # noqa: E402
-from palletrack.link.codec import CRC_SIZE, seal  # noqa: E402
+from palletrack import control  # noqa: E402
+from palletrack.link import TruckLink, encode  # noqa: E402
 
-CMD = MessageType.FORK_COMMAND
-FIELDS = {f.name: f for f in LAYOUT[CMD]}
-
-
-def template_command(seq: int = 1, sender_ns: int | None = None) -> ForkCommand:
-    return ForkCommand(
-        seq=seq,
-        sender_ns=time.monotonic_ns() if sender_ns is None else sender_ns,
-        lift_velocity=-0.05,
-        tilt_reference=0.01,
-        drive_velocity=0.0,
-        phase=LinkPhase.LOWERING,
-    )
+# the truck's true motion allowed over a fuzzed episode: none beyond the physics' settling
+STILL = {"fork_height_m": 1e-4, "tilt_rad": 1e-4, "chassis_x_m": 1e-4}
 
 
-def with_field(packet: bytes, name: str, raw: bytes) -> bytes:
-    """``packet`` (a ForkCommand) with field ``name`` set to ``raw``, CRC recomputed."""
-    f = FIELDS[name]
-    return seal(packet[: f.offset] + raw + packet[f.offset + f.size : -CRC_SIZE])
+# --- against a running truck-sim ---------------------------------------------------------------
+class HoldController:
+    """Arms the truck with stop commands and keeps it holding still at 50 Hz (tilt held where
+    the truck reports it); ``finish()`` sends DONE, which ends the truck-sim's episode."""
+
+    def __init__(self, truck: tuple[str, int]):
+        self.link = TruckLink(truck, bind=("127.0.0.1", 0))
+        self.sent = 0
+        self.first_sent_at: float | None = None
+        self.armed_at: float | None = None
+        self.tilt = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> "HoldController":
+        self._thread.start()
+        return self
+
+    def _send(self, phase: control.Phase) -> None:
+        self.link.send_command(control.ForkCommand.hold(self.tilt, phase), stop=True)
+        self.sent += 1
+
+    def _run(self) -> None:
+        self.first_sent_at = time.monotonic()
+        next_t = self.first_sent_at
+        while not self._stop.is_set():
+            for msg, _ in self.link.poll():
+                self.tilt = msg.tilt
+                if self.armed_at is None and not msg.status:
+                    self.armed_at = time.monotonic()
+            self._send(control.Phase.IDLE)
+            next_t += 0.02
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def finish(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._send(control.Phase.DONE)
+        self.link.close()
 
 
-def bad_value(rng: random.Random) -> tuple[str, bytes]:
-    """A (field, raw bytes) that no valid ForkCommand has."""
-    choice = rng.randrange(8)
-    if choice == 0:
-        return rng.choice(["lift_velocity", "tilt_reference", "drive_velocity"]), struct.pack(
-            "<d", rng.choice([math.nan, -math.nan, math.inf, -math.inf])
-        )
-    if choice == 1:  # any NaN pattern: exponent all ones, mantissa not zero
-        bits = (0x7FF << 52) | rng.randrange(1, 1 << 52) | (rng.randrange(2) << 63)
-        return rng.choice(["lift_velocity", "tilt_reference", "drive_velocity"]), struct.pack("<Q", bits)
-    if choice == 2:
-        name, bound = rng.choice([("lift_velocity", 1.0), ("tilt_reference", 0.5), ("drive_velocity", 3.0)])
-        value = rng.choice([-1, 1]) * bound * (1 + 10 ** rng.uniform(-12, 6))
-        return name, struct.pack("<d", value)
-    if choice == 3:
-        return "phase", bytes([rng.randrange(len(LinkPhase), 256)])
-    if choice == 4:
-        return "stop", bytes([rng.randrange(2, 256)])
-    if choice == 5:
-        name = rng.choice(["reserved_body", "reserved_header"])
-        raw = bytearray(FIELDS[name].size)
-        raw[rng.randrange(len(raw))] = rng.randrange(1, 256)
-        return name, bytes(raw)
-    if choice == 6:
-        return "version", bytes([rng.choice([0, *range(2, 256)])])
-    return "type", bytes([rng.choice([0, *range(3, 256)])])
+def _send_bad(n: int, rng: random.Random, rate: float, address, ctrl: HoldController | None, kinds: Counter) -> None:
+    pacer = Pacer(rate, burst=10)  # small bursts: the truck's socket holds ~200 of them (rmem_default)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        for _ in range(n):
+            if ctrl is None:
+                kind, data = bad_packet(rng, encode(template_command(seq=rng.randrange(1, 1 << 40))))
+                sock = stranger
+            else:
+                sock = ctrl.link.sock if rng.random() < 0.5 else stranger
+                kind, data = live_packet(rng, ctrl.link.last_sent, sock is ctrl.link.sock)
+            sock.sendto(data, address)
+            kinds[kind] += 1
+            pacer.tick()
 
 
-def flip_bits(packet: bytes, rng: random.Random) -> bytes:
-    data = bytearray(packet)
-    if rng.random() < 0.5:
-        bits = rng.sample(range(len(data) * 8), rng.randint(1, 4))
-    else:  # one burst of up to 32 bits, first and last flipped
-        length = rng.randint(2, 32)
-        start = rng.randrange(len(data) * 8 - length + 1)
-        bits = [start, start + length - 1] + [b for b in range(start + 1, start + length - 1) if rng.random() < 0.5]
-    for b in bits:
-        data[b // 8] ^= 1 << (b % 8)
-    return bytes(data)
+def fuzz_truck_sim(n: int, rng: random.Random, rate: float, out: Path) -> dict:
+    from palletrack.deploy.loopback import Proc, free_port
+
+    udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    address = ("127.0.0.1", udp)
+    truck = Proc(["truck-sim", "paper-sim-1", "--bind", f"127.0.0.1:{udp}", "--zenoh-listen", f"tcp/127.0.0.1:{tcp}",
+                  "--out", str(out)])
+    kinds = {"alone": Counter(), "live": Counter()}
+    try:
+        truck.wait_for("paced to the clock", 120)
+        t0 = time.monotonic()
+        _send_bad(n // 2, rng, rate, address, None, kinds["alone"])
+        alone_end = time.monotonic()
+        time.sleep(0.5)
+        drops_alone = bench_link.socket_drops(udp)
+        ctrl = HoldController(address).start()
+        deadline = time.monotonic() + 10.0
+        while ctrl.armed_at is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if ctrl.armed_at is None:
+            raise RuntimeError(f"the truck-sim was not armed within 10 s:\n{truck.log()}")
+        _send_bad(n - n // 2, rng, rate, address, ctrl, kinds["live"])
+        time.sleep(0.5)
+        drops = bench_link.socket_drops(udp)
+        ctrl.finish()
+        code = truck.wait(120)
+        seconds = time.monotonic() - t0
+    finally:
+        truck.kill()
+    res_path = out / "results.json"
+    if not res_path.exists():
+        return {"sent": n, "truck_exit_code": code, "checks": {"no_crash": False}, "log": truck.log()}
+    rec = json.loads(res_path.read_text())[0]
+    ts = rec["truck_sim"]
+    rejected = sum(ts["rejected"].values())
+    moved = {k: ts["truth_range"][k] for k in STILL}
+    checks = {
+        "no_crash": code == 0,
+        "no_kernel_drops": drops == 0,
+        "every_bad_packet_rejected": rejected == n,
+        "accepted_exactly_the_controllers_commands": ts["commands_accepted"] == ctrl.sent,
+        "no_command_taken_before_the_controller": ts["first_command_at_s"] >= ctrl.first_sent_at > alone_end,
+        "never_moved": all(moved[k] <= STILL[k] for k in STILL),
+    }
+    return {"target": "truck-sim", "sent": n, "kinds": {k: dict(v) for k, v in kinds.items()}, "seconds": round(seconds, 1),
+            "truck_exit_code": code, "rejected": ts["rejected"], "rejected_total": rejected,
+            "commands_accepted": ts["commands_accepted"], "controller_commands": ctrl.sent,
+            "kernel_drops": {"after_alone": drops_alone, "at_end": drops}, "truth_range": moved,
+            "watchdog_trips": len(ts["watchdog_trips"]), "tick_lag_ms": ts["tick_lag_ms"], "end_reason": ts["end_reason"],
+            "checks": checks}
 
 
-def random_bytes(rng: random.Random) -> bytes:
-    size = rng.choice([rng.randrange(0, 129), 24, 56, 68])
-    data = rng.randbytes(size)
-    if size >= 4 and rng.random() < 0.5:
-        data = b"PLTK" + data[4:]  # get past the magic now and then
-    return data
-
-
-def bad_packet(rng: random.Random, template: bytes) -> tuple[str, bytes]:
-    """One bad packet for the truck, and its kind."""
-    kind = rng.choice(["random", "bitflip", "truncate", "extend", "bad_value", "wrong_direction"])
-    if kind == "random":
-        return kind, random_bytes(rng)
-    if kind == "bitflip":
-        return kind, flip_bits(template, rng)
-    if kind == "truncate":
-        return kind, template[: rng.randrange(len(template))]
-    if kind == "extend":
-        return kind, template + rng.randbytes(rng.randint(1, 64))
-    if kind == "bad_value":
-        return kind, with_field(template, *bad_value(rng))
-    state = TruckState(
-        seq=rng.randrange(1, 1 << 32), sender_ns=time.monotonic_ns(), reach=0.0, fork_height=1.0, tilt=0.0,
-        odometry=0.0, limit_switch=False,
-    )  # fmt: skip
-    return kind, encode(state)
-
-
-class Pacer:
-    """Sends at about ``rate`` packets/s, in bursts, so the truck's socket never overflows."""
-
-    def __init__(self, rate: float, burst: int = 100):
-        self.interval, self.burst = burst / rate, burst
-        self.n, self.t = 0, time.monotonic()
-
-    def tick(self) -> None:
-        self.n += 1
-        if self.n % self.burst == 0:
-            self.t += self.interval
-            time.sleep(max(0.0, self.t - time.monotonic()))
-
-
+# --- against bench/link.py's fake truck ------------------------------------------------------
 def stop_truck(proc, n: int, kinds: Counter, checks) -> dict:
     """End the fake truck, read its report and judge it with ``checks(truck) -> dict``."""
     proc.terminate()
@@ -197,15 +208,7 @@ def phase_live(n: int, rng: random.Random, rate: float) -> dict:
         for _ in range(n):
             last = ctrl.link.last_sent
             sock = ctrl.link.sock if rng.random() < 0.5 else stranger
-            roll = rng.random()
-            if roll < 0.1 and sock is ctrl.link.sock:
-                kind, data = "replay", encode(replace(last, seq=rng.randint(max(1, last.seq - 100), last.seq)))
-            elif roll < 0.2 and sock is ctrl.link.sock:  # newer sequence, sender time going backwards
-                kind, data = "time_backwards", encode(replace(last, seq=last.seq + 10**6, sender_ns=last.sender_ns // 2))
-            elif roll < 0.3 and sock is stranger:  # a valid, newer command from a stranger
-                kind, data = "stranger_valid", encode(replace(last, seq=last.seq + 10**6, sender_ns=last.sender_ns + 1))
-            else:
-                kind, data = bad_packet(rng, encode(replace(last, seq=last.seq + 1)))
+            kind, data = live_packet(rng, last, sock is ctrl.link.sock)
             sock.sendto(data, address)
             kinds[kind] += 1
             pacer.tick()
@@ -228,32 +231,39 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--packets", type=int, default=100_000, help="bad packets in all (half per phase)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--rate", type=float, default=20_000.0, help="packets per second")
+    ap.add_argument("--target", choices=["truck-sim", "fake"], default="truck-sim")
+    ap.add_argument("--rate", type=float, default=None, help="packets per second (default 3000 truck-sim, 20000 fake)")
+    ap.add_argument("--out", type=Path, default=None, help="truck-sim's --out (default: a temporary directory)")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     t0 = time.monotonic()
-    alone = phase_alone(args.packets // 2, rng, args.rate)
-    live = phase_live(args.packets - args.packets // 2, rng, args.rate)
-    ok = all(alone["checks"].values()) and all(live["checks"].values())
-    for name, phase in (("alone", alone), ("live", live)):
-        t = phase["truck"]
-        if t is None:
-            print(f"{name}: the fake truck crashed (exit code {phase['truck_exit_code']})")
-            continue
-        print(f"{name}: sent {phase['sent']} bad packets, truck rejected {sum(t['rejected'].values())} "
-              f"{t['rejected']}, accepted {t['commands_accepted']}, kernel drops {t['kernel_drops']}, "
-              f"watchdog trips {t['watchdog_trips']}")  # fmt: skip
-        print(f"  checks: {phase['checks']}")
-    result = {
-        "bench": "fuzz_link",
-        "seed": args.seed,
-        "packets": args.packets,
-        "seconds": round(time.monotonic() - t0, 1),
-        "crashes": sum(not p["checks"]["no_crash"] for p in (alone, live)),
-        "ok": ok,
-        "alone": alone,
-        "live": live,
-    }
+    result = {"bench": "fuzz_link", "target": args.target, "seed": args.seed, "packets": args.packets,
+              "loadavg_1min": round(os.getloadavg()[0], 2)}
+    if args.target == "truck-sim":
+        with tempfile.TemporaryDirectory() as tmp:
+            run = fuzz_truck_sim(args.packets, rng, args.rate or 3000.0, args.out or Path(tmp) / "truck-sim")
+        ok = all(run["checks"].values())
+        print(f"truck-sim: sent {run['sent']} bad packets ({run.get('kinds')}), rejected {run.get('rejected_total')} "
+              f"{run.get('rejected')}, accepted {run.get('commands_accepted')} of the controller's "
+              f"{run.get('controller_commands')}, kernel drops {run.get('kernel_drops')}, true motion {run.get('truth_range')}")
+        print(f"  checks: {run['checks']}")
+        result.update(crashes=int(not run["checks"]["no_crash"]), ok=ok, truck_sim=run)
+    else:
+        rate = args.rate or 20_000.0
+        alone = phase_alone(args.packets // 2, rng, rate)
+        live = phase_live(args.packets - args.packets // 2, rng, rate)
+        ok = all(alone["checks"].values()) and all(live["checks"].values())
+        for name, phase in (("alone", alone), ("live", live)):
+            t = phase["truck"]
+            if t is None:
+                print(f"{name}: the fake truck crashed (exit code {phase['truck_exit_code']})")
+                continue
+            print(f"{name}: sent {phase['sent']} bad packets, truck rejected {sum(t['rejected'].values())} "
+                  f"{t['rejected']}, accepted {t['commands_accepted']}, kernel drops {t['kernel_drops']}, "
+                  f"watchdog trips {t['watchdog_trips']}")  # fmt: skip
+            print(f"  checks: {phase['checks']}")
+        result.update(crashes=sum(not p["checks"]["no_crash"] for p in (alone, live)), ok=ok, alone=alone, live=live)
+    result["seconds"] = round(time.monotonic() - t0, 1)
     print(json.dumps(result))
     return 0 if ok else 1
 

@@ -243,11 +243,12 @@ def test_proxy_injects_the_faults_it_is_given():
     assert any(b < a for a, b in zip(got, got[1:]))  # some arrived out of order
 
 
-def test_run_refuses_record_and_unknown_cameras(capsys):
+def test_run_refuses_an_existing_bag_and_unknown_cameras(capsys, tmp_path):
     from palletrack.cli import main
 
-    assert main(["run", "--truck", "127.0.0.1:9", "--camera", "zenoh", "--record", "x.mcap"]) == 2
-    assert "not implemented yet" in capsys.readouterr().err
+    pytest.importorskip("rosbags")
+    assert main(["run", "--truck", "127.0.0.1:9", "--camera", "zenoh", "--record", str(tmp_path)]) == 2
+    assert "exists: a bag is written to a new directory" in capsys.readouterr().err
     assert main(["run", "--truck", "127.0.0.1:9", "--camera", "realsense"]) == 2
     assert "expected zenoh, zenoh:/TOPIC or azure-kinect" in capsys.readouterr().err
     assert main(["run", "--truck", "nohost:x", "--camera", "zenoh"]) == 2

@@ -2,10 +2,12 @@
 processes, the UDP link between them (directly or through the fault-injecting proxy), the
 depth camera over zenoh.
 
-With ``PALLETRACK_E2E=1`` (not in CI yet): paper-sim-1 completing, ``run`` killed with SIGKILL mid-descent,
-``run`` stopped with SIGTERM, a 1 s link outage, and paper-sim-1 through a lossy proxy. The other scenarios
-(paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control) are
-``slow`` and run only with ``PALLETRACK_E2E_ALL=1`` (about 2 minutes more here).
+By default (CI, ``make test``), marked ``slow`` like the other closed-loop tests: paper-sim-1
+completing and ``run`` killed with SIGKILL mid-descent, about 30 s at load 0.4 and 45 s at load 5
+(docs/deploy.md, "What runs where"). With ``PALLETRACK_E2E=1`` also: ``run`` stopped with SIGTERM,
+a 1 s link outage, and paper-sim-1 through a lossy proxy. With ``PALLETRACK_E2E_ALL=1`` also the
+longer ones: paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control,
+receive stamps (about 2 minutes more here).
 """
 
 from __future__ import annotations
@@ -25,11 +27,11 @@ from palletrack.deploy.proxy import Faults  # noqa: E402
 from palletrack.experiments.records import RunRecord  # noqa: E402
 
 ALL = os.environ.get("PALLETRACK_E2E_ALL") == "1"
-# Two real-time processes on a shared 2-core machine: opt in (PALLETRACK_E2E=1, or _ALL) until
-# CI's timing margin has been measured on a clean runner.
-pytestmark = pytest.mark.skipif(
+# Two real-time processes on a shared 2-core machine: two cases run by default (their timing
+# margin is measured in docs/deploy.md); the others only when asked for.
+opt_in = pytest.mark.skipif(
     not (ALL or os.environ.get("PALLETRACK_E2E") == "1"),
-    reason="end-to-end runs over loopback in real time: set PALLETRACK_E2E=1 (and PALLETRACK_E2E_ALL=1 for all)",
+    reason="more end-to-end runs over loopback in real time: set PALLETRACK_E2E=1 (and PALLETRACK_E2E_ALL=1 for all)",
 )
 needs_all = pytest.mark.skipif(not ALL, reason="set PALLETRACK_E2E_ALL=1 for the longer end-to-end runs")
 
@@ -77,6 +79,7 @@ def test_paper_sim_1_completes_over_the_link(launch):
     # a camera frame may come too late (render + transfer under load): rejected and counted, never used
     assert set(summary["rejected_inputs"]) <= {"camera frame"}, [e for e in summary["events"] if "rejected" in e["event"]]
     print([e for e in summary["events"] if "rejected" in e["event"]], summary["camera"], summary["period_ms"])
+    print("truck tick lag", ts["tick_lag_ms"], "work", ts["tick_work_ms"], "limit", ts["max_lag_s"])
 
 
 @pytest.mark.slow
@@ -105,6 +108,7 @@ def test_sigkill_mid_descent_trips_the_truck_watchdog(launch):
 
 
 @pytest.mark.slow
+@opt_in
 def test_sigterm_sends_stop_commands_before_exiting(launch):
     pair = launch("paper-sim-1")
     pair.run.wait_for(r"\blowering\b", 120)
@@ -121,6 +125,7 @@ def test_sigterm_sends_stop_commands_before_exiting(launch):
 
 
 @pytest.mark.slow
+@opt_in
 def test_link_outage_stops_both_sides(launch):
     pair = launch("paper-sim-1", faults=Faults())
     pair.run.wait_for(r"\blowering\b", 120)
@@ -136,6 +141,7 @@ def test_link_outage_stops_both_sides(launch):
 
 
 @pytest.mark.slow
+@opt_in
 def test_lossy_link_completes_or_halts_with_a_reason_never_drags(launch):
     faults = Faults(drop=0.10, duplicate=0.05, reorder=0.05, delay_s=0.020, jitter_s=0.010)
     pair = launch("paper-sim-1", faults=faults, seed=1)

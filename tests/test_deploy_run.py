@@ -6,9 +6,11 @@ zenoh's threads would otherwise stay in the test process, which later tests fork
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,17 +94,17 @@ def _run(truck: FakeTruck, opts: RunOptions) -> tuple[int, str]:
         truck.close()
 
 
+def _estop_when_lowering(truck: FakeTruck, after_s: float = 0.1) -> None:
+    t_end = time.monotonic() + 20.0
+    while not any(c.phase is LinkPhase.LOWERING for c in truck.commands) and time.monotonic() < t_end:
+        time.sleep(0.01)
+    time.sleep(after_s)
+    truck.fault = TruckStatus.ESTOP
+
+
 def _estop_case():
     truck = FakeTruck(load_config())
-
-    def estop_later():  # once the controller is lowering
-        t_end = time.monotonic() + 20.0
-        while not any(c.phase is LinkPhase.LOWERING for c in truck.commands) and time.monotonic() < t_end:
-            time.sleep(0.01)
-        time.sleep(0.1)
-        truck.fault = TruckStatus.ESTOP
-
-    threading.Thread(target=estop_later, daemon=True).start()
+    threading.Thread(target=_estop_when_lowering, args=(truck,), daemon=True).start()
     rc, log = _run(truck, _opts(truck))
     return rc, log, truck.commands
 
@@ -140,3 +142,48 @@ def test_no_truck_is_a_startup_error():
     rc, log = in_fresh_process(_no_truck_case)
     assert rc == EXIT_STARTUP
     assert "no valid truck state" in log and "no depth frame" in log
+
+
+def _record_case(path: str):
+    from palletrack.record.replay import RecordedBag
+
+    truck = FakeTruck(load_config())
+    threading.Thread(target=_estop_when_lowering, args=(truck, 1.0), daemon=True).start()
+    rc, log = _run(truck, _opts(truck, record=Path(path)))
+    bag = RecordedBag(path)
+    out = {topic: [(t, _stamp(m)) for t, m in msgs] for topic, msgs in bag.topics.items()}
+    states = bag.topics.get("/truck/state", [])
+    return rc, log, out, [m.truck_stamp for _, m in states], truck.link.receiver.accepted
+
+
+def _stamp(msg) -> float | None:
+    h = getattr(msg, "header", None)
+    return None if h is None else h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def test_record_writes_the_run_as_received(tmp_path):
+    pytest.importorskip("rosbags")
+    rc, log, topics, truck_stamps, n_accepted = in_fresh_process(_record_case, str(tmp_path / "bag"))
+    assert rc == EXIT_HALTED, log
+    assert "recorded" in log and "failed" not in log, log
+    for topic in ("/truck/state", "/palletrack/command", "/palletrack/phase", "/camera/depth/image_raw",
+                  "/camera/depth/image_float", "/camera/depth/camera_info", "/palletrack/estimate", "/tf",
+                  "/palletrack/config"):
+        assert topics.get(topic), (topic, sorted(topics))
+    assert "/sim/truth" not in topics  # no simulator on this side
+    commands, states = topics["/palletrack/command"], topics["/truck/state"]
+    # one command per controller step; the truck's commands also include the stop commands of
+    # the start-up and the exit, which are not steps
+    assert 10 < len(commands) < n_accepted
+    # every state received while the controller ran, once (the fake truck's 50 Hz is a thread
+    # of this process: under load it sends fewer than the loop steps)
+    assert len(commands) / 4 < len(states) <= len(commands) * 1.25 + 2, (len(states), len(commands))
+    assert truck_stamps == sorted(set(truck_stamps)) and all(math.isfinite(ts) for ts in truck_stamps)
+    # receive stamps: increasing, and never later than the tick that wrote them
+    rx = [s for _, s in states]
+    assert rx == sorted(rx) and all(s <= t * 1e-9 + 1e-6 for (t, s) in states)
+    # frames: at 5 Hz, each written once
+    frames = [s for _, s in topics["/camera/depth/image_raw"]]
+    assert len(frames) == len(set(frames)) >= 1
+    phases = topics["/palletrack/phase"]
+    assert len(phases) >= 2  # lowering, then halted

@@ -6,11 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 
 
-def run(script, *args):
-    proc = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True, timeout=120)
+def run(script, *args, timeout=120):
+    proc = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -27,7 +29,7 @@ def test_link_bench_exchanges_at_50_hz_between_two_processes():
 
 
 def test_fuzz_bench_rejects_every_bad_packet():
-    r = run("fuzz_link.py", "--packets", "3000", "--seed", "1")
+    r = run("fuzz_link.py", "--packets", "3000", "--seed", "1", "--target", "fake")
     assert r["ok"] and r["crashes"] == 0
     alone, live = r["alone"], r["live"]
     assert sum(alone["truck"]["rejected"].values()) == alone["sent"] == 1500
@@ -36,3 +38,18 @@ def test_fuzz_bench_rejects_every_bad_packet():
     assert live["truck"]["commands_accepted"] == live["controller_commands"]
     # every way of being bad was tried and counted under its own code
     assert set(live["truck"]["rejected"]) >= {"size", "crc", "magic", "field", "nonfinite", "range", "sequence", "time", "peer", "unexpected"}
+
+
+@pytest.mark.slow
+def test_fuzz_bench_against_a_running_truck_sim(tmp_path):
+    pytest.importorskip("mujoco")
+    pytest.importorskip("zenoh")
+    r = run("fuzz_link.py", "--packets", "6000", "--seed", "2", "--out", str(tmp_path / "ts"), timeout=300)
+    assert r["ok"] and r["crashes"] == 0, r
+    ts = r["truck_sim"]
+    # the truck-sim's own counters (results.json): every bad packet rejected, every command of the controller taken
+    assert ts["rejected_total"] == ts["sent"] == 6000 and ts["kernel_drops"]["at_end"] == 0
+    assert ts["commands_accepted"] == ts["controller_commands"] > 0
+    assert set(ts["rejected"]) >= {"size", "crc", "magic", "field", "nonfinite", "range", "sequence", "time", "peer", "unexpected"}
+    # its ground truth: the fork and the chassis stood still, though every bad packet asked for motion
+    assert all(v < 1e-4 for v in ts["truth_range"].values()), ts["truth_range"]

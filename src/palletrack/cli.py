@@ -251,17 +251,19 @@ def cmd_truck_sim(args) -> int:
 
 
 def cmd_run(args) -> int:
-    if args.record is not None:
-        raise CommandError("--record is not implemented yet (recording a live run belongs to another issue)")
     kind = args.camera.partition(":")[0]
     if kind == "zenoh":
         _require("run --camera zenoh", ["zenoh"])
+    if args.record is not None:
+        _require("run --record", ["rosbags"])
+        if args.record.exists():
+            raise CommandError(f"run: {args.record} exists: a bag is written to a new directory")
     from .deploy.errors import SetupError
     from .deploy.on_truck import RunOptions, run_on_truck
 
     cfg = _load(args)
     opts = RunOptions(truck=args.truck, camera=args.camera, controller=args.controller, zenoh_connect=args.zenoh_connect,
-                      stamp=args.frame_stamp, rate_factor=args.rate_factor)
+                      stamp=args.frame_stamp, rate_factor=args.rate_factor, record=args.record)
     try:
         return run_on_truck(cfg, opts)
     except SetupError as exc:
@@ -336,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="receive: stamp frames on receipt; truck: the header's capture time is on the truck's "
                    "clock (truck-sim), translated with the offset measured on the truck's states")
     p.add_argument("--rate-factor", type=_rate_factor, default=1.0, metavar="F", help="as truck-sim's")
-    p.add_argument("--record", default=None, metavar="FILE", help="not implemented yet")
+    _add_record_arg(p, "the run, as received on the truck side (states, frames, commands, estimates, phases)")
     p.set_defaults(func=cmd_run)
 
     _add_replay_parser(sub)

@@ -23,6 +23,7 @@ import json
 import signal
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -53,6 +54,7 @@ class RunOptions:
     rate_factor: float = 1.0
     connect_timeout_s: float = 30.0
     linger_s: float = 0.5  # after DONE/HALTED: keep sending stop commands this long
+    record: Path | None = None  # write the run as a ROS 2 bag here (:mod:`.run_record`)
 
 
 class _Signals:
@@ -107,20 +109,30 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
     except ValueError as exc:  # an address that does not parse or resolve
         raise SetupError(str(exc)) from None
     source, session = None, None
-    ctl = None
+    ctl = recorder = None
     try:
         try:
             source, session = open_source(cfg, opts, clock, offset)
         except CameraMismatch as exc:
             raise SetupError(str(exc)) from None
+        # everything slow is made before the truck is armed: once it is, a gap of 200 ms
+        # between commands trips its watchdog
+        tracker = make_tracker(cfg)
+        runner = ThreadedRunner(tracker, clock=clock.now)
+        kin = make_kinematics(cfg)
+        ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=kin, runner=runner)
+        if opts.record is not None:
+            from .run_record import RunRecorder
+
+            recorder = RunRecorder(opts.record, cfg, ctl, kin, make_camera(cfg), clock.now())
+            log(f"recording to {opts.record}")
         with _Signals() as signals:
             tilt = _arm(link, source, offset, clock, opts, signals, log)
             if signals.received is not None:
                 return _stop_and_exit(link, clock, ForkCommand.hold(tilt, Phase.IDLE), signals.received, log)
-            tracker = make_tracker(cfg)
-            runner = ThreadedRunner(tracker, clock=clock.now)
-            ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=make_kinematics(cfg), runner=runner)
-            return _control(ctl, link, source, offset, clock, opts, signals, log)
+            if recorder is not None:
+                recorder.use_intrinsics(source.intrinsics)  # the source's own (they match the config's)
+            return _control(ctl, link, source, offset, clock, opts, signals, log, recorder)
     except SetupError as exc:
         log(f"cannot start: {exc}")
         _final_line({"outcome": "not started", "reason": str(exc)})
@@ -128,6 +140,8 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
     finally:
         if ctl is not None:
             ctl.close()
+        if recorder is not None:
+            _close_recorder(recorder, log)
         if source is not None:
             source.close()
         if session is not None:
@@ -176,8 +190,16 @@ def _arm(link: TruckLink, source: DepthSource, offset: ClockOffset, clock: Scale
         clock.sleep_until(next_t)
 
 
+def _close_recorder(recorder, log) -> None:
+    try:
+        recorder.close()
+        log(f"recorded {recorder.written} ticks to {recorder.path}")
+    except RuntimeError as exc:  # the run's outcome stands; the bag is incomplete
+        log(f"{exc}: {exc.__cause__!r}")
+
+
 def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clock: ScaledClock,
-             opts: RunOptions, signals: _Signals, log) -> int:
+             opts: RunOptions, signals: _Signals, log, recorder=None) -> int:
     # the workers (tracking, zenoh's decoding) exist by now and keep the normal priority
     if not raise_loop_priority():
         log(f"could not raise the control loop's priority (nice {LOOP_NICE}): it runs at normal priority")
@@ -227,6 +249,8 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
         else:
             cmd = ctl.step(now, state, frame)
         link.send_command(cmd)
+        if recorder is not None:
+            recorder.tick(now, [to_fork_state(m, rx) for m, rx in arrived], frame, cmd)
         compute.append(clock.now() - start)
         for t, text in ctl.events[n_events:]:
             log(f"{t - t_start:8.3f} s  {text}")

@@ -55,6 +55,9 @@ def link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher, 
         "watchdog_trips": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in vars(tr).items()}
                            for tr in truck.stats.trips],
         "end_reason": truck.reason,
+        # how far the truck truly moved over the episode (max - min of the simulator's truth)
+        "truth_range": {f"{k}_{u}": float(np.ptp(log_ep.truth[k])) if len(log_ep.t) else 0.0
+                        for k, u in (("fork_height", "m"), ("tilt", "rad"), ("chassis_x", "m"))},
         "camera": {
             "published": camera.published,
             "skipped_busy": camera.skipped,
