@@ -10,10 +10,14 @@ monotonic clock (shared by both processes):
 - the state-to-command latency: from sending a state to receiving the command the
   controller sent after reading it (network both ways plus the controller's turnaround).
 
-    .venv/bin/python bench/link.py [--seconds 60] [--load-procs N]
+    .venv/bin/python bench/link.py [--seconds 60] [--load-procs N] [--track-hz 30 [--tracking thread|process|both]]
 
-``--load-procs N`` runs N busy-looping processes alongside, a stand-in for the tracker's load.
-Prints a summary; the last line is one JSON object.
+``--load-procs N`` runs N busy-looping processes alongside (other work on the machine).
+``--track-hz 30`` runs the real tracker in the controller's process as ``palletrack run``
+does, at 30 Hz on synthetic frames (``bench/tracking_load.py``): in a worker thread (sharing
+the GIL with the 50 Hz loop) or in a spawn-started worker process with the frames in shared
+memory; ``both`` measures one after the other. Prints a summary; the last line is one JSON
+object (with ``--track-hz``, one entry per run under ``runs``).
 """
 
 from __future__ import annotations
@@ -233,20 +237,16 @@ def stop_load(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--load-procs", type=int, default=0, help="busy processes running alongside")
-    ap.add_argument("--role", choices=["controller", "truck"], default="controller", help=argparse.SUPPRESS)
-    ap.add_argument("--timeout", type=float, default=0.2, help="the truck's command watchdog (s)")
-    args = ap.parse_args()
-    if args.role == "truck":
-        print(json.dumps(run_truck(0, args.seconds, args.timeout)), flush=True)
-        return
-
-    load = start_load(args.load_procs)
+def measure(seconds: float, load_procs: int, timeout_s: float, tracking: str | None, track_hz: float, frames=None) -> dict:
+    """One run of the exchange; ``tracking`` ("thread"/"process"/None): the tracker's load alongside."""
+    load = start_load(load_procs)
+    track = None
     try:
-        proc, address = spawn_truck(args.seconds, args.timeout)
+        if tracking is not None:
+            from tracking_load import TrackingLoad
+
+            track = TrackingLoad(*frames, track_hz, tracking).start()
+        proc, address = spawn_truck(seconds, timeout_s)
         ctrl = FakeController(address)
         try:
             ctrl.run()
@@ -256,12 +256,12 @@ def main() -> None:
         if truck is None:
             raise RuntimeError(f"the fake truck exited with {code} and no report")
     finally:
+        tracked = track.close() if track is not None else None
         stop_load(load)
-    result = {
-        "bench": "link",
-        "seconds": args.seconds,
-        "load_procs": args.load_procs,
-        "cpus": os.cpu_count(),
+    if tracked is not None:
+        tracked["achieved_hz"] = round(tracked["updates"] / seconds, 1)
+    return {
+        "tracking": tracked,
         "loadavg_1min": round(os.getloadavg()[0], 2),
         "commands_sent": ctrl.sent,
         "controller_rejected": dict(ctrl.link.rejected),
@@ -270,17 +270,51 @@ def main() -> None:
         "truck_watchdog_rearms": ctrl.rearms,
         **{k: v for k, v in truck.items() if k != "role"},
     }
-    cp, lat = result["command_period_ms"], result["state_to_command_ms"]
-    print(
-        f"{args.seconds:.0f} s at 50 Hz over loopback, {args.load_procs} busy processes, "
-        f"load {result['loadavg_1min']} on {result['cpus']} CPUs"
-    )
-    print(f"  states sent {result['states_sent']}, commands sent {ctrl.sent}, accepted {result['commands_accepted']}")
+
+
+def summary(name: str, r: dict) -> None:
+    cp, lat, tr = r["command_period_ms"], r["state_to_command_ms"], r["tracking"]
+    print(f"{name}: load {r['loadavg_1min']}; tracking: "
+          + (f"{tr['where']}, {tr['achieved_hz']} Hz of {tr['rate_hz_asked']:g}, update ms {tr['update_ms']}" if tr else "none"))
+    print(f"  states sent {r['states_sent']}, commands sent {r['commands_sent']}, accepted {r['commands_accepted']}")
     print(f"  command period ms: median {cp.get('median')}, p99 {cp.get('p99')}, max {cp.get('max')}, "
-          f"over 40 ms: {result['periods_over_40ms']}")  # fmt: skip
+          f"over 40 ms: {r['periods_over_40ms']}")  # fmt: skip
     print(f"  state->command latency ms: median {lat.get('median')}, p99 {lat.get('p99')}, max {lat.get('max')}")
-    print(f"  rejected: truck {result['rejected']}, controller {result['controller_rejected']}; "
-          f"kernel drops {result['kernel_drops']}; watchdog trips {result['watchdog_trips']}")  # fmt: skip
+    print(f"  rejected: truck {r['rejected']}, controller {r['controller_rejected']}; "
+          f"kernel drops {r['kernel_drops']}; watchdog trips {r['watchdog_trips']}")  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--load-procs", type=int, default=0, help="busy processes running alongside")
+    ap.add_argument("--track-hz", type=float, default=0.0, help="the real tracker alongside at this rate (0: none)")
+    ap.add_argument("--tracking", choices=["thread", "process", "both"], default="both",
+                    help="with --track-hz: where the tracker runs (both: one run each, thread first)")
+    ap.add_argument("--track-frames", type=int, default=16, help="synthetic frames of the tracked descent (cycled)")
+    ap.add_argument("--role", choices=["controller", "truck"], default="controller", help=argparse.SUPPRESS)
+    ap.add_argument("--timeout", type=float, default=0.2, help="the truck's command watchdog (s)")
+    args = ap.parse_args()
+    if args.role == "truck":
+        print(json.dumps(run_truck(0, args.seconds, args.timeout)), flush=True)
+        return
+
+    result = {"bench": "link", "seconds": args.seconds, "load_procs": args.load_procs, "cpus": os.cpu_count(),
+              "track_hz": args.track_hz}
+    print(f"{args.seconds:.0f} s at 50 Hz over loopback, {args.load_procs} busy processes, {os.cpu_count()} CPUs")
+    if args.track_hz <= 0:
+        r = measure(args.seconds, args.load_procs, args.timeout, None, 0.0)
+        summary("no tracking", r)
+        result.update(r)
+    else:
+        from tracking_load import render_descent
+
+        frames = render_descent(args.track_frames)
+        runs = {}
+        for where in (["thread", "process"] if args.tracking == "both" else [args.tracking]):
+            runs[where] = measure(args.seconds, args.load_procs, args.timeout, where, args.track_hz, frames)
+            summary(f"tracking in a {where}", runs[where])
+        result["runs"] = runs
     print(json.dumps(result))
 
 

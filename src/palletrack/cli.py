@@ -263,7 +263,8 @@ def cmd_run(args) -> int:
 
     cfg = _load(args)
     opts = RunOptions(truck=args.truck, camera=args.camera, controller=args.controller, zenoh_connect=args.zenoh_connect,
-                      stamp=args.frame_stamp, rate_factor=args.rate_factor, record=args.record)
+                      stamp=args.frame_stamp, rate_factor=args.rate_factor, record=args.record,
+                      tracking=args.tracking)
     try:
         return run_on_truck(cfg, opts)
     except SetupError as exc:
@@ -338,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="receive: stamp frames on receipt; truck: the header's capture time is on the truck's "
                    "clock (truck-sim), translated with the offset measured on the truck's states")
     p.add_argument("--rate-factor", type=_rate_factor, default=1.0, metavar="F", help="as truck-sim's")
+    p.add_argument("--tracking", choices=["process", "thread"], default="process",
+                   help="where the tracker runs: a worker process (frames in shared memory) or a thread "
+                   "(shares the GIL with the 50 Hz loop)")
     _add_record_arg(p, "the run, as received on the truck side (states, frames, commands, estimates, phases)")
     p.set_defaults(func=cmd_run)
 

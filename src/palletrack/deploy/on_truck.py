@@ -3,8 +3,8 @@
 Loop, every 20 ms on the controller's monotonic clock (:class:`~.clock.ScaledClock`):
 read the states that arrived (each stamped on receipt by :class:`~palletrack.link.TruckLink`),
 take the newest camera frame (stamped by its source), step the controller, send its command.
-Tracking runs in a worker thread (:class:`~palletrack.control.ThreadedRunner`); the loop
-never waits for it.
+Tracking runs in a worker process (:mod:`.tracking_process`; ``tracking="thread"``: a worker
+thread, :class:`~palletrack.control.ThreadedRunner`); the loop never waits for it.
 
 Start-up follows the protocol: stop commands (phase idle) at 50 Hz until a state arrives
 without ``COMMAND_WATCHDOG_TRIPPED`` (the truck is armed) and the camera has delivered a
@@ -55,6 +55,7 @@ class RunOptions:
     connect_timeout_s: float = 30.0
     linger_s: float = 0.5  # after DONE/HALTED: keep sending stop commands this long
     record: Path | None = None  # write the run as a ROS 2 bag here (:mod:`.run_record`)
+    tracking: str = "process"  # "process" (:mod:`.tracking_process`) or "thread" (ThreadedRunner)
 
 
 class _Signals:
@@ -117,8 +118,14 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
             raise SetupError(str(exc)) from None
         # everything slow is made before the truck is armed: once it is, a gap of 200 ms
         # between commands trips its watchdog
-        tracker = make_tracker(cfg)
-        runner = ThreadedRunner(tracker, clock=clock.now)
+        if opts.tracking == "process":
+            from .tracking_process import ProcessRunner
+
+            runner = ProcessRunner(cfg, clock=clock.now)
+            tracker = runner.tracker
+        else:
+            tracker = make_tracker(cfg)
+            runner = ThreadedRunner(tracker, clock=clock.now)
         kin = make_kinematics(cfg)
         ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=kin, runner=runner)
         if opts.record is not None:

@@ -54,8 +54,10 @@ def in_fresh_process(fn, *args, timeout_s: float = 120.0):
     brought back. zenoh's runtime threads, once started, live as long as the process, and a
     process with threads must not be forked (a fork-based pool started later may deadlock in
     a lock one of those threads held): a test suite runs its zenoh users this way. ``fn``
-    must be importable by module and name."""
+    must be importable by module and name. The worker is not daemonic, so ``fn`` may start
+    processes of its own (``palletrack run``'s tracking process)."""
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
-    with mp.get_context("spawn").Pool(1) as pool:
-        return pool.apply_async(fn, args).get(timeout_s)
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result(timeout_s)
