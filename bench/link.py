@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from palletrack import control
+from palletrack.deploy.clock import raise_loop_priority
 from palletrack.kinematics import ForkState
 from palletrack.link import CommandLink, TruckLink, TruckStatus
 
@@ -45,8 +46,9 @@ LOCALHOST = "127.0.0.1"
 
 
 # --- the fake truck (child process) ---------------------------------------------------------
-def run_truck(port: int, seconds: float, timeout_s: float) -> dict:
+def run_truck(port: int, seconds: float, timeout_s: float, priority: bool = True) -> dict:
     """A 50 Hz fake truck on ``port`` until ``seconds`` pass or SIGTERM; returns its report."""
+    prio = priority and raise_loop_priority()  # as truck-sim's loop
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     link = CommandLink((LOCALHOST, port), timeout_s=timeout_s, rcvbuf_bytes=4 << 20)
@@ -88,6 +90,7 @@ def run_truck(port: int, seconds: float, timeout_s: float) -> dict:
     link.poll()  # the last packets in flight
     report = {
         "role": "truck",
+        "loop_priority_raised": prio,
         "states_sent": len(state_sent_ns),
         "commands_accepted": link.receiver.accepted,
         "commands_lost": link.receiver.lost,
@@ -148,11 +151,11 @@ def timing(state_sent_ns: list[int], commands: list[tuple[float, int]]) -> dict:
     }
 
 
-def spawn_truck(seconds: float, timeout_s: float = 0.2) -> tuple[subprocess.Popen, tuple[str, int]]:
+def spawn_truck(seconds: float, timeout_s: float = 0.2, priority: bool = True) -> tuple[subprocess.Popen, tuple[str, int]]:
     """Start the fake truck as a child process; returns it and its address."""
     proc = subprocess.Popen(
         [sys.executable, os.path.abspath(__file__), "--role", "truck", "--seconds", str(seconds),
-         "--timeout", str(timeout_s)],
+         "--timeout", str(timeout_s), *([] if priority else ["--no-priority"])],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     first = proc.stdout.readline().split()
@@ -183,6 +186,7 @@ class FakeController:
         self.armed_after: int | None = None  # states seen before the truck was armed
         self.states = 0
         self.rearms = 0
+        self.priority_raised = False
 
     def command(self, t: float) -> control.ForkCommand:
         return control.ForkCommand(
@@ -196,8 +200,17 @@ class FakeController:
         self.link.send_command(control.ForkCommand.hold(0.0, control.Phase.IDLE), stop=True)
         self.sent += 1
 
-    def run(self, should_stop=lambda: False, idle_exit_s: float = 0.5) -> None:
-        """Until ``should_stop()`` or no state for ``idle_exit_s`` once states have come."""
+    def run(self, should_stop=lambda: False, idle_exit_s: float = 0.5, priority: bool = False) -> None:
+        """Until ``should_stop()`` or no state for ``idle_exit_s`` once states have come;
+        ``priority``: raise this thread's priority first, as ``palletrack run``'s loop."""
+        self.priority_raised = priority and raise_loop_priority()
+        try:
+            self._loop(should_stop, idle_exit_s)
+        finally:
+            if self.priority_raised:
+                raise_loop_priority(0)  # threads and processes started later get the normal priority
+
+    def _loop(self, should_stop, idle_exit_s: float) -> None:
         t0 = time.monotonic()
         last_state = None
         self.send_stop()  # tells the truck where we are, and arms it
@@ -237,7 +250,8 @@ def stop_load(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
-def measure(seconds: float, load_procs: int, timeout_s: float, tracking: str | None, track_hz: float, frames=None) -> dict:
+def measure(seconds: float, load_procs: int, timeout_s: float, tracking: str | None, track_hz: float, frames=None,
+            priority: bool = True) -> dict:
     """One run of the exchange; ``tracking`` ("thread"/"process"/None): the tracker's load alongside."""
     load = start_load(load_procs)
     track = None
@@ -246,10 +260,10 @@ def measure(seconds: float, load_procs: int, timeout_s: float, tracking: str | N
             from tracking_load import TrackingLoad
 
             track = TrackingLoad(*frames, track_hz, tracking).start()
-        proc, address = spawn_truck(seconds, timeout_s)
+        proc, address = spawn_truck(seconds, timeout_s, priority)
         ctrl = FakeController(address)
         try:
-            ctrl.run()
+            ctrl.run(priority=priority)  # after the tracking load's thread exists: it keeps nice 0
         finally:
             ctrl.close()
         code, truck = truck_report(proc, timeout=10.0)
@@ -268,6 +282,7 @@ def measure(seconds: float, load_procs: int, timeout_s: float, tracking: str | N
         "controller_turnaround_ms": stats_ms(ctrl.turnaround),
         "armed_after_states": ctrl.armed_after,
         "truck_watchdog_rearms": ctrl.rearms,
+        "controller_priority_raised": ctrl.priority_raised,
         **{k: v for k, v in truck.items() if k != "role"},
     }
 
@@ -294,16 +309,18 @@ def main() -> None:
     ap.add_argument("--track-frames", type=int, default=16, help="synthetic frames of the tracked descent (cycled)")
     ap.add_argument("--role", choices=["controller", "truck"], default="controller", help=argparse.SUPPRESS)
     ap.add_argument("--timeout", type=float, default=0.2, help="the truck's command watchdog (s)")
+    ap.add_argument("--no-priority", action="store_true",
+                    help="leave both loops at normal priority (truck-sim and run raise theirs to nice -10 if allowed)")
     args = ap.parse_args()
     if args.role == "truck":
-        print(json.dumps(run_truck(0, args.seconds, args.timeout)), flush=True)
+        print(json.dumps(run_truck(0, args.seconds, args.timeout, not args.no_priority)), flush=True)
         return
 
     result = {"bench": "link", "seconds": args.seconds, "load_procs": args.load_procs, "cpus": os.cpu_count(),
-              "track_hz": args.track_hz}
+              "track_hz": args.track_hz, "loop_priority": not args.no_priority}
     print(f"{args.seconds:.0f} s at 50 Hz over loopback, {args.load_procs} busy processes, {os.cpu_count()} CPUs")
     if args.track_hz <= 0:
-        r = measure(args.seconds, args.load_procs, args.timeout, None, 0.0)
+        r = measure(args.seconds, args.load_procs, args.timeout, None, 0.0, priority=not args.no_priority)
         summary("no tracking", r)
         result.update(r)
     else:
@@ -312,7 +329,8 @@ def main() -> None:
         frames = render_descent(args.track_frames)
         runs = {}
         for where in (["thread", "process"] if args.tracking == "both" else [args.tracking]):
-            runs[where] = measure(args.seconds, args.load_procs, args.timeout, where, args.track_hz, frames)
+            runs[where] = measure(args.seconds, args.load_procs, args.timeout, where, args.track_hz, frames,
+                                  priority=not args.no_priority)
             summary(f"tracking in a {where}", runs[where])
         result["runs"] = runs
     print(json.dumps(result))
