@@ -163,6 +163,30 @@ def test_lossy_link_completes_or_halts_with_a_reason_never_drags(launch):
 
 
 @pytest.mark.slow
+@opt_in
+def test_record_a_live_run_and_replay_it_identically(launch, tmp_path):
+    pytest.importorskip("rosbags")
+    from palletrack.record.replay import RecordedBag, replay_bag
+
+    bag_path = tmp_path / "live"
+    pair = launch("paper-sim-1", run_args=["--record", str(bag_path)])
+    res = _assert_completed(pair)
+    assert any("recorded" in line for line in pair.run.err), pair.logs()
+    bag = RecordedBag(bag_path)
+    n = {topic: len(msgs) for topic, msgs in bag.topics.items()}
+    ts, summary = res["truck_sim"], pair.run_summary()
+    # states: those received while the controller ran (truck-sim also sent some before and after)
+    assert 0.9 * ts["states_sent"] < n["/truck/state"] <= ts["states_sent"], n
+    # frames: those the loop took (each once), no more than the camera delivered
+    assert 0.8 * summary["camera"]["delivered"] <= n["/camera/depth/image_raw"] <= summary["camera"]["delivered"], n
+    assert n["/palletrack/estimate"] >= 10 and "/sim/truth" not in n
+    # the tracker re-run on the recorded frames gives what the tracking process estimated then
+    report = replay_bag(bag_path, workdir=tmp_path / "replay")
+    s = report.summary()
+    assert s["updates"] >= 10 and s["identical"], s
+
+
+@pytest.mark.slow
 @needs_all
 @pytest.mark.parametrize("scenario", ["paper-truck-1", "paper-truck-2"])
 def test_table_ii_conditions_complete_over_the_link(launch, scenario):

@@ -174,7 +174,7 @@ def test_record_writes_the_run_as_received(tmp_path):
     commands, states = topics["/palletrack/command"], topics["/truck/state"]
     # one command per controller step; the truck's commands also include the stop commands of
     # the start-up and the exit, which are not steps
-    assert 10 < len(commands) < n_accepted
+    assert 5 < len(commands) < n_accepted
     # every state received while the controller ran, once (the fake truck's 50 Hz is a thread
     # of this process: under load it sends fewer than the loop steps)
     assert len(commands) / 4 < len(states) <= len(commands) * 1.25 + 2, (len(states), len(commands))

@@ -131,7 +131,7 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
         if opts.record is not None:
             from .run_record import RunRecorder
 
-            recorder = RunRecorder(opts.record, cfg, ctl, kin, make_camera(cfg), clock.now())
+            recorder = RunRecorder(opts.record, cfg, ctl, clock.now())
             log(f"recording to {opts.record}")
         with _Signals() as signals:
             tilt = _arm(link, source, offset, clock, opts, signals, log)
@@ -200,9 +200,9 @@ def _arm(link: TruckLink, source: DepthSource, offset: ClockOffset, clock: Scale
 def _close_recorder(recorder, log) -> None:
     try:
         recorder.close()
-        log(f"recorded {recorder.written} ticks to {recorder.path}")
+        log(f"recorded {recorder.ticks} ticks to {recorder.path}")
     except RuntimeError as exc:  # the run's outcome stands; the bag is incomplete
-        log(f"{exc}: {exc.__cause__!r}")
+        log(str(exc))
 
 
 def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clock: ScaledClock,

@@ -1,55 +1,53 @@
-"""``palletrack run --record FILE``: the live run as a ROS 2 bag, as the truck side received it.
+"""``palletrack run --record BAG``: the live run as a ROS 2 bag, as the truck side received it.
 
 The topics and messages are :mod:`palletrack.record.bag`'s (see docs/record.md), written by
-its :class:`~palletrack.record.bag.BagRecorder` without a simulator: no ``/sim/truth`` and no
-true poses in ``/tf``. What goes in, each stamped as ``run`` stamped it:
+its :class:`~palletrack.record.bag.BagRecorder` without a simulator: no ``/sim/truth``, no
+true poses in ``/tf`` and no ``pallet_points`` (cropping needs the tracker's reference, which
+lives in the tracking worker). What goes in, each stamped as ``run`` stamped it:
 
 - ``/truck/state``: every valid state received, stamped on receipt (``truck_stamp``: the
   truck's sender time);
 - the depth frame (``image_raw`` 16UC1, ``image_float`` 32FC1, ``camera_info``): every new
   frame the loop took, stamped as the controller saw it (``--frame-stamp``);
 - ``/palletrack/command`` every step, ``/palletrack/phase`` on a change or an event,
-  ``/palletrack/estimate`` (+ ``pallet_points``) every tracker call, ``/tf`` (o -> fork,
-  camera from the newest state; o -> pallet_estimate), the effective config once.
+  ``/palletrack/estimate`` every tracker call, ``/tf`` (o -> fork and camera from the newest
+  state, o -> pallet_estimate), the effective config once.
 
 Stamps are seconds of the controller's monotonic clock (``ScaledClock``), as in its log; the
-bag's log time of a message is the loop tick that wrote it. Serializing and compressing run
-in a writer thread, so the 50 Hz loop only queues (a frame is a 4.4 MB cloud).
+bag's log time of a message is the loop tick that wrote it. The bag is written by a worker
+process started with ``spawn``: the loop only puts each tick's inputs on a queue. (A writer
+*thread* held the GIL long enough, at load 7, to stretch a loop period to 364 ms and trip the
+truck's watchdog.)
 """
 
 from __future__ import annotations
 
-import queue
-import threading
+import multiprocessing as mp
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
-from ..record.bag import BagRecorder
+from ..record.bag import BagRecorder, TrackerCallLog
 
 __all__ = ["RunRecorder"]
 
 
 class _LiveBag(BagRecorder):
-    """The simulator's recorder with the truth left out; tracker calls taken as they come
-    from the tracking thread (appended there, taken here)."""
+    """The simulator's recorder with the truth left out, fed one tick at a time."""
 
-    def step(self, t: float, states: list, frame, command, events: list[str]) -> None:
+    def step(self, t: float, states: list, frame, command, events: list[str], calls: list) -> None:
         bag, m = self.bag, self.m
         for s in states:
             self._state = s
             bag.write("/truck/state", t, m.truck_state(s))
         if frame is not None:
-            self._write_frame(t, frame)
+            self._write_frame(t, SimpleNamespace(points_C=frame[0], stamp=frame[1]))
         bag.write("/palletrack/command", t, m.command(t, command))
         if command.phase.value != self._phase or events:
             bag.write("/palletrack/phase", t, m.phase(t, command.phase.value, command.halt_reason, "; ".join(events)))
             self._phase = command.phase.value
-        if self._calls is not None:
-            calls = self._calls.calls
-            n = len(calls)  # the tracking thread may append meanwhile: take what is there
-            for call in calls[:n]:
-                self._write_call(t, call)
-            del calls[:n]
+        for call in calls:
+            self._write_call(t, call)
         out = []
         if self._state is not None:
             out.append(m.transform(t, "o", "fork", self.kin.T_o_fork(self._state)))
@@ -60,24 +58,46 @@ class _LiveBag(BagRecorder):
             bag.write("/tf", t, m.tf(out))
 
 
+def _write(path: str, cfg, t0: float, q) -> None:
+    """The writer process: the bag at ``path`` from the ticks on ``q`` until ``None``."""
+    from ..kinematics import make_camera, make_kinematics
+
+    bag = _LiveBag(path, SimpleNamespace(runner=None, events=[]))
+    bag.on_reset(SimpleNamespace(cfg=cfg, kin=make_kinematics(cfg), intrinsics=make_camera(cfg)), SimpleNamespace(t=t0))
+    try:
+        while (item := q.get()) is not None:
+            if item[0] == "intrinsics":
+                bag.intr = item[1]
+            else:
+                bag.step(*item[1:])
+    finally:
+        bag.close()
+
+
 class RunRecorder:
-    """Queues what the loop saw each tick; a writer thread writes the bag at ``path``.
+    """Puts what the loop saw each tick on a queue; a spawn-started process writes the bag.
 
-    ``controller``: the running controller (its ``runner.tracker`` is wrapped to see the
-    calls); ``t``: now, on the loop's clock (the config message's stamp)."""
+    ``controller``: the running controller (its ``runner.tracker`` is wrapped in a
+    :class:`~palletrack.record.bag.TrackerCallLog` to see the tracker calls); ``t``: now, on
+    the loop's clock (the config message's stamp)."""
 
-    def __init__(self, path: Path | str, cfg, controller, kinematics, intrinsics, t: float):
+    def __init__(self, path: Path | str, cfg, controller, t: float):
         self.path = Path(path)
-        self._bag = _LiveBag(self.path, controller)
-        self._bag.on_reset(SimpleNamespace(cfg=cfg, kin=kinematics, intrinsics=intrinsics), SimpleNamespace(t=t))
         self._ctl = controller
+        runner = controller.runner
+        self._calls = None
+        if runner is not None:
+            if not isinstance(runner.tracker, TrackerCallLog):
+                runner.tracker = TrackerCallLog(runner.tracker)
+            self._calls = runner.tracker.calls
         self._n_events = len(controller.events)
         self._last_frame = None
-        self._q: queue.Queue = queue.Queue()
-        self.written = 0
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, name="run-record", daemon=True)
-        self._thread.start()
+        self.ticks = 0
+        ctx = mp.get_context("spawn")
+        self._q = ctx.Queue()
+        self._proc = ctx.Process(target=_write, args=(str(self.path), cfg, t, self._q), name="palletrack-record",
+                                 daemon=True)
+        self._proc.start()
 
     def use_intrinsics(self, intrinsics) -> None:
         """The camera's own intrinsics for ``camera_info`` (known once it has sent them)."""
@@ -93,28 +113,23 @@ class RunRecorder:
         events = self._ctl.events
         texts = [e for _, e in events[self._n_events:]]
         self._n_events = len(events)
-        self._q.put((t, list(states), frame, command, texts))
+        calls = []
+        if self._calls is not None:
+            n = len(self._calls)  # the tracking side may append meanwhile: take what is there
+            calls = [replace(c, points_C=None) for c in self._calls[:n]]
+            del self._calls[:n]
+        f = None if frame is None else (frame.points_C, frame.stamp)
+        self._q.put(("tick", t, list(states), f, command, texts, calls))
+        self.ticks += 1
 
-    def _work(self) -> None:
-        while True:
-            item = self._q.get()
-            if item is None:
-                return
-            if self.error is not None:
-                continue  # keep draining; the run goes on, the error is reported at close
-            try:
-                if item[0] == "intrinsics":
-                    self._bag.intr = item[1]
-                    continue
-                self._bag.step(*item)
-                self.written += 1
-            except BaseException as exc:
-                self.error = exc
-
-    def close(self) -> None:
-        """Write what is queued and close the bag (raises what the writer thread hit)."""
+    def close(self, timeout_s: float = 120.0) -> None:
+        """Write what is queued and close the bag (raises if the writer failed)."""
         self._q.put(None)
-        self._thread.join()
-        self._bag.close()
-        if self.error is not None:
-            raise RuntimeError(f"recording {self.path} failed") from self.error
+        self._q.close()
+        self._q.join_thread()
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.kill()
+            raise RuntimeError(f"recording {self.path}: the writer did not finish within {timeout_s:.0f} s")
+        if self._proc.exitcode != 0:
+            raise RuntimeError(f"recording {self.path} failed: the writer exited with {self._proc.exitcode}")

@@ -22,7 +22,7 @@ import multiprocessing as mp
 import threading
 import time
 import traceback
-from multiprocessing import resource_tracker, shared_memory
+from multiprocessing import shared_memory
 from typing import Callable
 
 import numpy as np
@@ -48,9 +48,8 @@ def _worker(conn, cfg) -> None:
                 return
             name, shape, dtype, points, stamp, sensor, seq, kind, state, prior = msg
             if points is None:
-                if name not in slots:
+                if name not in slots:  # spawn shares the parent's resource tracker: the parent unlinks it
                     slots[name] = shared_memory.SharedMemory(name=name)
-                    resource_tracker.unregister(slots[name]._name, "shared_memory")  # the parent owns it
                 points = np.ndarray(shape, dtype=dtype, buffer=slots[name].buf)
             job = TrackingJob(Frame(points, stamp, sensor, seq), state, kind, prior)
             try:
