@@ -5,7 +5,7 @@ depth camera over zenoh.
 By default (CI, ``make test``), marked ``slow`` like the other closed-loop tests: paper-sim-1
 completing and ``run`` killed with SIGKILL mid-descent, about 30 s at load 0.4 and 45 s at load 5
 (docs/deploy.md, "What runs where"). With ``PALLETRACK_E2E=1`` also: ``run`` stopped with SIGTERM,
-a 1 s link outage, and paper-sim-1 through a lossy proxy. With ``PALLETRACK_E2E_ALL=1`` also the
+a 1 s link outage, paper-sim-1 through a lossy proxy, and ``run --record`` (bag replayed). With ``PALLETRACK_E2E_ALL=1`` also the
 longer ones: paper-sim-3 in slow motion, two Table II conditions, paper-sim-2 with no tilt control,
 receive stamps (about 2 minutes more here).
 """
