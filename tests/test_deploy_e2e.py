@@ -126,6 +126,28 @@ def test_sigterm_sends_stop_commands_before_exiting(launch):
 
 @pytest.mark.slow
 @opt_in
+def test_ctrl_c_stops_run_its_workers_and_closes_the_bag(launch, tmp_path):
+    pytest.importorskip("rosbags")
+    from palletrack.record.replay import RecordedBag
+
+    bag_path = tmp_path / "live"
+    pair = launch("paper-sim-1", run_args=["--record", str(bag_path)])
+    pair.run.wait_for(r"\blowering\b", 120)
+    time.sleep(1.0)
+    pair.run.ctrl_c()  # the tracking and recording processes get it too
+    assert pair.run.wait(30) == 128 + signal.SIGINT, pair.logs()
+    assert pair.run_summary()["reason"] == "SIGINT received", pair.logs()
+    assert any("recorded" in line for line in pair.run.err), pair.logs()
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res = pair.results()
+    assert res["outcome"] == "halted" and "the controller halted" in res["halt_reason"], pair.logs()
+    assert res["truck_sim"]["watchdog_trips"] == [] and res["drag_mm"] == 0.0
+    phases = [m.phase for _, m in RecordedBag(bag_path).topics["/palletrack/phase"]]
+    assert phases[-1] == "halted" and "lowering" in phases
+
+
+@pytest.mark.slow
+@opt_in
 def test_link_outage_stops_both_sides(launch):
     pair = launch("paper-sim-1", faults=Faults())
     pair.run.wait_for(r"\blowering\b", 120)

@@ -1,7 +1,8 @@
 """Deployment: the two processes of a live run and their camera input (an adapter).
 
 - :mod:`.on_truck` -- ``palletrack run``: the controller on the truck link at 50 Hz,
-  tracking in a worker thread, a live depth camera (:mod:`.camera`);
+  tracking in a worker process (:mod:`.tracking_process`), a live depth camera
+  (:mod:`.camera`), ``--record`` (:mod:`.run_record`);
 - :mod:`.truck_sim` -- ``palletrack truck-sim``: the MuJoCo world as a truck on the link,
   paced to the wall clock (its tick :mod:`.linked_truck`, report :mod:`.truck_report`), its
   depth camera published over zenoh (:mod:`.sim_camera`);

@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -38,8 +39,9 @@ class Proc:
     def __init__(self, args: list[str]):
         env = dict(os.environ, MPLBACKEND="Agg", OMP_WAIT_POLICY="PASSIVE", PYTHONUNBUFFERED="1")
         self.args = args
+        # a process group of its own (with its workers), as a command started from a terminal
         self.p = subprocess.Popen([sys.executable, "-m", "palletrack.cli", *args], stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True, env=env)
+                                  stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
         self.err: list[str] = []
         self.out: list[str] = []
         self._threads = [threading.Thread(target=self._pump, args=(self.p.stderr, self.err), daemon=True),
@@ -80,6 +82,10 @@ class Proc:
 
     def log(self, lines: int = 40) -> str:
         return "\n".join(self.err[-lines:] + self.out[-3:])
+
+    def ctrl_c(self) -> None:
+        """SIGINT to its whole process group, as Ctrl-C in its terminal."""
+        os.killpg(self.p.pid, signal.SIGINT)
 
     def kill(self) -> None:
         if self.p.poll() is None:

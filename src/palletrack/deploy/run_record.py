@@ -15,7 +15,8 @@ lives in the tracking worker). What goes in, each stamped as ``run`` stamped it:
 
 Stamps are seconds of the controller's monotonic clock (``ScaledClock``), as in its log; the
 bag's log time of a message is the loop tick that wrote it. The bag is written by a worker
-process started with ``spawn``: the loop only puts each tick's inputs on a queue. (A writer
+process started with ``spawn``: the loop only puts each tick's inputs on a queue. If ``run``
+is killed, the writer notices within 0.5 s and closes the bag with what it has. (A writer
 *thread* held the GIL long enough, at load 7, to stretch a loop period to 364 ms and trip the
 truck's watchdog.)
 """
@@ -23,11 +24,14 @@ truck's watchdog.)
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import queue
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
 from ..record.bag import BagRecorder, TrackerCallLog
+from .tracking_process import start_deaf_to_ctrl_c
 
 __all__ = ["RunRecorder"]
 
@@ -64,8 +68,17 @@ def _write(path: str, cfg, t0: float, q) -> None:
 
     bag = _LiveBag(path, SimpleNamespace(runner=None, events=[]))
     bag.on_reset(SimpleNamespace(cfg=cfg, kin=make_kinematics(cfg), intrinsics=make_camera(cfg)), SimpleNamespace(t=t0))
+    parent = os.getppid()
     try:
-        while (item := q.get()) is not None:
+        while True:
+            try:
+                item = q.get(timeout=0.5)
+            except queue.Empty:
+                if os.getppid() != parent:  # `run` was killed: close what we have
+                    return
+                continue
+            if item is None:
+                return
             if item[0] == "intrinsics":
                 bag.intr = item[1]
             else:
@@ -97,7 +110,7 @@ class RunRecorder:
         self._q = ctx.Queue()
         self._proc = ctx.Process(target=_write, args=(str(self.path), cfg, t, self._q), name="palletrack-record",
                                  daemon=True)
-        self._proc.start()
+        start_deaf_to_ctrl_c(self._proc)
 
     def use_intrinsics(self, intrinsics) -> None:
         """The camera's own intrinsics for ``camera_info`` (known once it has sent them)."""
@@ -126,6 +139,8 @@ class RunRecorder:
         """Write what is queued and close the bag (raises if the writer failed)."""
         self._q.put(None)
         self._q.close()
+        if not self._proc.is_alive():  # nobody reads the pipe: do not wait to flush it
+            self._q.cancel_join_thread()
         self._q.join_thread()
         self._proc.join(timeout_s)
         if self._proc.is_alive():

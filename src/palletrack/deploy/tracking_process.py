@@ -19,10 +19,11 @@ call is appended to that log as it comes back (without the frame: no ``pallet_po
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import threading
 import time
 import traceback
-from multiprocessing import shared_memory
+from multiprocessing import resource_tracker, shared_memory
 from typing import Callable
 
 import numpy as np
@@ -30,12 +31,30 @@ import numpy as np
 from ..control.tracking_runner import TrackingJob, TrackingResult, _run, _supersede
 from ..tracking.frame import Frame
 
-__all__ = ["ProcessRunner"]
+__all__ = ["ProcessRunner", "start_deaf_to_ctrl_c"]
+
+
+def start_deaf_to_ctrl_c(proc: mp.Process) -> None:
+    """Start ``proc`` (spawn) with SIGINT ignored from its first instruction: Ctrl-C in a
+    terminal reaches the whole process group, and ``run`` must stop its workers itself, in
+    order, not find them dead (an ignored signal stays ignored across exec, and Python then
+    installs no KeyboardInterrupt handler). The resource tracker, which shared memory
+    starts on first use, is started here too, for the same reason."""
+    if threading.current_thread() is not threading.main_thread():
+        proc.start()
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        resource_tracker.ensure_running()
+        proc.start()
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _worker(conn, cfg) -> None:
     """The tracking process: jobs in (the frame in shared memory), results out."""
     from ..tracking import make_tracker
+
 
     tracker = make_tracker(cfg)
     started = False
@@ -83,7 +102,7 @@ class ProcessRunner:
         self._conn, child = mp.Pipe()
         self._proc = mp.get_context("spawn").Process(target=_worker, args=(child, cfg), name="palletrack-tracking",
                                                      daemon=True)
-        self._proc.start()
+        start_deaf_to_ctrl_c(self._proc)
         child.close()
         if not self._conn.poll(start_timeout_s) or self._conn.recv() != ("ready",):
             self._proc.kill()
