@@ -51,6 +51,13 @@ def launch(tmp_path):
         pair.close()
 
 
+def _launch_recording(launch, tmp_path) -> tuple[Pair, object]:
+    """paper-sim-1 with ``run --record``; the pair and the bag's path."""
+    pytest.importorskip("rosbags")
+    bag_path = tmp_path / "live"
+    return launch("paper-sim-1", run_args=["--record", str(bag_path)]), bag_path
+
+
 def _assert_completed(pair: Pair, run_timeout: float = 240.0) -> dict:
     rc_run = pair.run.wait(run_timeout)
     rc_truck = pair.truck.wait(60)
@@ -127,11 +134,9 @@ def test_sigterm_sends_stop_commands_before_exiting(launch):
 @pytest.mark.slow
 @opt_in
 def test_ctrl_c_stops_run_its_workers_and_closes_the_bag(launch, tmp_path):
-    pytest.importorskip("rosbags")
     from palletrack.record.replay import RecordedBag
 
-    bag_path = tmp_path / "live"
-    pair = launch("paper-sim-1", run_args=["--record", str(bag_path)])
+    pair, bag_path = _launch_recording(launch, tmp_path)
     pair.run.wait_for(r"\blowering\b", 120)
     time.sleep(1.0)
     pair.run.ctrl_c()  # the tracking and recording processes get it too
@@ -187,11 +192,9 @@ def test_lossy_link_completes_or_halts_with_a_reason_never_drags(launch):
 @pytest.mark.slow
 @opt_in
 def test_record_a_live_run_and_replay_it_identically(launch, tmp_path):
-    pytest.importorskip("rosbags")
     from palletrack.record.replay import RecordedBag, replay_bag
 
-    bag_path = tmp_path / "live"
-    pair = launch("paper-sim-1", run_args=["--record", str(bag_path)])
+    pair, bag_path = _launch_recording(launch, tmp_path)
     res = _assert_completed(pair)
     assert any("recorded" in line for line in pair.run.err), pair.logs()
     bag = RecordedBag(bag_path)
