@@ -72,11 +72,11 @@ def _worker(conn, cfg) -> None:
                 points = np.ndarray(shape, dtype=dtype, buffer=slots[name].buf)
             job = TrackingJob(Frame(points, stamp, sensor, seq), state, kind, prior)
             try:
-                est, err, started, compute, _ = _run(tracker, job, started)
+                est, err, started, compute, _, start_result = _run(tracker, job, started)
             except BaseException:
                 conn.send(("error", traceback.format_exc()))
                 return
-            conn.send(("done", est, err, compute))
+            conn.send(("done", est, err, compute, start_result))
     finally:
         for shm in slots.values():
             shm.close()
@@ -172,12 +172,12 @@ class ProcessRunner:
                 with self._cv:
                     self._error = msg[1]
                 return
-            _, est, err, compute = msg
+            _, est, err, compute, start_result = msg
             with self._cv:
                 job = self._busy
             extra = job.extra() if job.extra is not None and err is None else None
             self._log_call(job, est, err)
-            result = TrackingResult(job, est, err, self.clock(), compute, extra)
+            result = TrackingResult(job, est, err, self.clock(), compute, extra, start_result)
             with self._cv:
                 self._done.append(result)
                 self._busy = None
