@@ -137,7 +137,12 @@ def test_intrinsics_mismatch_names_both_cameras():
         check_intrinsics("/camera/depth/image_raw", kinect, cfg_cam)
     text = str(e.value)
     assert "/camera/depth/image_raw" in text and "config" in text
-    assert f"fx 504.61 vs {cfg_cam.fx:.2f}" in text and "camera.hfov_deg" in text
+    assert f"fx 504.61 vs {cfg_cam.fx:.2f}" in text and "camera.focal_px" in text
+    assert "cx 332.78 vs 319.50 px (camera.principal_point_px)" in text
+    # configured as the calibrated unit it is, the same camera is accepted
+    calibrated = make_camera(load_config(overrides=["camera.focal_px=[504.61, 504.73]",
+                                                    "camera.principal_point_px=[332.78, 348.83]"]))
+    check_intrinsics("/camera/depth/image_raw", kinect, calibrated)
     with pytest.raises(CameraMismatch, match="size 320x288 vs 640x576"):
         check_intrinsics("x", _intrinsics(320, 288, cfg_cam.fx), cfg_cam)
 

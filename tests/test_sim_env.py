@@ -120,6 +120,34 @@ def test_renderer_and_ray_casting_agree(carton_env):
     assert np.mean(diff > 1e-3) < 2e-3  # only pixels straddling an edge may differ
 
 
+#: the real Azure Kinect's depth camera (NFOV unbinned, k4a_calibration.json): off-centre
+KINECT = ["camera.focal_px=[504.61, 504.73]", "camera.principal_point_px=[332.78, 348.83]"]
+
+
+def test_a_calibrated_camera_renders_where_its_intrinsics_say():
+    """``camera.focal_px`` / ``principal_point_px``: the MJCF camera and the kinematics'
+    pinhole are the same camera (the carton's top face lands on itself in o, both backends
+    agree), and the principal point really moved (the default camera sees it elsewhere)."""
+    env = UnloadEnv(load_config(), "flat-carton", overrides=["camera.rate_hz=10", *KINECT])
+    try:
+        env.reset()
+        assert (env.intrinsics.cx, env.intrinsics.cy, env.intrinsics.fx) == (332.78, 348.83, 504.61)
+        z_c = env.camera.depth("raycast")
+        p, _, top = _carton_top_points(env, env.camera.cloud(None, "raycast"))
+        assert len(p) > 20000 and np.max(np.abs(p[:, 2] - top)) < 1e-4
+        backend, _ = available_backend(env.physics.model, 64, 64)
+        if backend == "renderer":
+            z_r = env.camera.depth("renderer")
+            both = np.isfinite(z_r) & np.isfinite(z_c)
+            assert both.mean() > 0.95 and np.median(np.abs(z_r - z_c)[both]) < 1e-5
+    finally:
+        env.close()
+    with pytest.raises(ConfigError, match="principal_point_px.*outside the 640x576 image"):
+        load_config(overrides=["camera.principal_point_px=[700, 10]"])
+    with pytest.raises(ConfigError, match="focal_px"):
+        load_config(overrides=["camera.focal_px=[0, 500]"])
+
+
 def test_sensor_rates_and_frames(carton_env):
     # camera 10 Hz, truck state 50 Hz, control 50 Hz: a frame every 5th step, a state every step
     env, _ = carton_env

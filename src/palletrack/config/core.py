@@ -99,11 +99,31 @@ class CameraConfig(ConfigModel):
     vfov_deg: float = Field(gt=0.0, lt=180.0)
     depth_range_m: Range
     rate_hz: float = Field(gt=0.0, le=30.0)
+    #: a calibrated camera's focal lengths [fx, fy] in pixels (null: from hfov_deg/vfov_deg)
+    focal_px: tuple[float, float] | None = None
+    #: its principal point [cx, cy] in pixels, 0 at the first pixel's centre (null: centred)
+    principal_point_px: tuple[float, float] | None = None
 
     @field_validator("depth_range_m")
     @classmethod
     def _positive(cls, v: Range) -> Range:
         return positive_range(v)
+
+    @field_validator("focal_px")
+    @classmethod
+    def _focal(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not all(math.isfinite(f) and f > 0.0 for f in v):
+            raise ValueError(f"must be two finite focal lengths > 0 px, not {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _principal_inside(self) -> "CameraConfig":
+        c = self.principal_point_px
+        if c is not None and not (0.0 <= c[0] <= self.width_px - 1 and 0.0 <= c[1] <= self.height_px - 1):
+            raise ValueError(
+                f"principal_point_px: {list(c)} lies outside the {self.width_px}x{self.height_px} image"
+            )
+        return self
 
 
 class PalletConfig(ConfigModel):

@@ -32,6 +32,8 @@ camera:                         # Microsoft Azure Kinect, NFOV unbinned
   vfov_deg: 65.0
   depth_range_m: [0.5, 3.86]
   rate_hz: 30.0
+  focal_px: null                # a calibrated unit's [fx, fy] px (null: from the fields of view)
+  principal_point_px: null      # its [cx, cy] px (null: centred); a real K4A: ~[332.8, 348.8]
 
 pallet:                         # JIS T11
   length_m: 1.10                # along the tines (x of the fork frame)

@@ -76,11 +76,11 @@ def check_intrinsics(source_name: str, got: CameraIntrinsics, expected: CameraIn
     for name in ("fx", "fy"):
         a, b = getattr(got, name), getattr(expected, name)
         if abs(a - b) > _F_TOL * b:
-            problems.append(f"{name} {a:.2f} vs {b:.2f} px (camera.hfov_deg/vfov_deg)")
+            problems.append(f"{name} {a:.2f} vs {b:.2f} px (camera.focal_px, or hfov_deg/vfov_deg)")
     for name in ("cx", "cy"):
         a, b = getattr(got, name), getattr(expected, name)
         if abs(a - b) > _C_TOL_PX:
-            problems.append(f"{name} {a:.2f} vs {b:.2f} px (the config's camera is centred)")
+            problems.append(f"{name} {a:.2f} vs {b:.2f} px (camera.principal_point_px)")
     if problems:
         raise CameraMismatch(
             f"camera {source_name} does not match the config's camera: " + "; ".join(problems)

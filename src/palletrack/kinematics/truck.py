@@ -22,7 +22,7 @@ the tilt is 0. Positive ``tilt`` rotates the fork about +y: the tips go down.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -253,8 +253,9 @@ def make_camera(cfg) -> CameraIntrinsics:
 
 
 def camera_intrinsics(c) -> CameraIntrinsics:
-    """Intrinsics from a ``camera:`` section (:class:`palletrack.config.CameraConfig`)."""
-    return CameraIntrinsics.from_fov(
+    """Intrinsics from a ``camera:`` section (:class:`palletrack.config.CameraConfig`): the
+    fields of view, or a calibrated camera's ``focal_px`` / ``principal_point_px`` where set."""
+    intr = CameraIntrinsics.from_fov(
         c.width_px,
         c.height_px,
         math.radians(c.hfov_deg),
@@ -262,6 +263,13 @@ def camera_intrinsics(c) -> CameraIntrinsics:
         c.depth_range_m[0],
         c.depth_range_m[1],
     )
+    focal = getattr(c, "focal_px", None)
+    centre = getattr(c, "principal_point_px", None)
+    if focal is not None:
+        intr = replace(intr, fx=float(focal[0]), fy=float(focal[1]))
+    if centre is not None:
+        intr = replace(intr, cx=float(centre[0]), cy=float(centre[1]))
+    return intr
 
 
 def make_kinematics(cfg) -> TruckKinematics:
