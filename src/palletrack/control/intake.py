@@ -6,6 +6,8 @@ must be finite and within the truck's joint ranges, goes into the state history 
 its limit switch debounced. A camera frame, well formed and not too old, is paired with the
 fork state at its stamp and handed to the tracking runner: the first as the reference
 ("start"), the others as updates (around the resting pallet's prior while withdrawing).
+With several sensors, the other sensors' frames delivered with it (``frame.others``) go
+into the same job, each with the fork state at its own stamp.
 A rejected input is counted by kind, its first rejection logged; an input that cannot be
 believed halts.
 """
@@ -17,6 +19,7 @@ from dataclasses import replace
 
 from ..kinematics import ForkState
 from ..tracking.frame import Frame
+from ..tracking.multi import SensorFrame
 from . import fast
 from .command import ForkCommand, Phase
 from .inputs import malformed_frame
@@ -90,6 +93,7 @@ class InputIntake:
             self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
             return None
         m.last_frame_rx = now
+        others = self._other_frames(now, frame)
         fast_surface = (self.params.mode == "fast" and self.needs_tracking and self.phase is Phase.LOWERING
                         and not m.touched)
         extra = fast.surface_job(self.kin, frame, state) if fast_surface else None
@@ -97,10 +101,23 @@ class InputIntake:
             if self.phase is Phase.WITHDRAWING:
                 return None  # nothing to compare with
             m.start_submitted = True
-            self.runner.submit(TrackingJob(frame, state, "start", extra=extra), now)
+            self.runner.submit(TrackingJob(frame, state, "start", extra=extra, others=others), now)
             return None
         prior = m.withdrawal.prior(state.odometry) if m.withdrawal is not None else None
         if self.phase is Phase.WITHDRAWING and prior is None:
             return None
-        self.runner.submit(TrackingJob(frame, state, "update", prior, extra), now)
+        self.runner.submit(TrackingJob(frame, state, "update", prior, extra, others), now)
         return None
+
+    def _other_frames(self, now: float, frame: Frame) -> tuple[SensorFrame, ...]:
+        """The other sensors' frames delivered with ``frame`` (several sensors), each paired
+        with the fork state at its own stamp; one the history cannot place is left out."""
+        out = []
+        for o in frame.others:
+            problem = malformed_frame(o)
+            st = self.history.at(o.stamp) if problem is None else None
+            if st is None:
+                self._reject(now, f"{o.sensor} frame", problem or f"no truck state at the frame's time {o.stamp:.3f} s")
+                continue
+            out.append(SensorFrame.of(o, st))
+        return tuple(out)

@@ -34,6 +34,7 @@ import numpy as np
 from ..kinematics import ForkState
 from ..tracking.estimate import TrackingEstimate
 from ..tracking.frame import Frame
+from ..tracking.multi import SensorFrame
 
 __all__ = ["TrackingJob", "TrackingResult", "TrackingRunner", "ScheduledRunner", "ThreadedRunner", "TrackerLike"]
 
@@ -53,7 +54,8 @@ class TrackingJob:
     ``state`` is the fork state at ``frame.stamp``; ``prior_T_o_pallet`` (update only) the
     predicted pallet pose in o when the pallet no longer rides on the fork; ``extra``: more
     work on the same frame, run after the tracker (e.g. measuring the landing surface), its
-    return value in :attr:`TrackingResult.extra`.
+    return value in :attr:`TrackingResult.extra`; ``others``: the other sensors' frames
+    (several sensors), each with the state at its stamp.
     """
 
     frame: Frame
@@ -61,6 +63,11 @@ class TrackingJob:
     kind: str = "update"
     prior_T_o_pallet: np.ndarray | None = None
     extra: Callable[[], object] | None = None
+    others: tuple[SensorFrame, ...] = ()
+
+    def sensor_frames(self) -> list[SensorFrame]:
+        """The job's frames for a multi-sensor tracker: its own first, then the others."""
+        return [SensorFrame.of(self.frame, self.state), *self.others]
 
 
 @dataclass(frozen=True)
@@ -105,14 +112,19 @@ def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[Trackin
     t0 = time.perf_counter()
     f = job.frame
     est, err, start_result = None, None, None
+    # several sensors: a multi-sensor tracker takes the frames named by their sensors (a
+    # frame of the single mast camera, "camera", goes through start/update as before)
+    frames = job.sensor_frames() if hasattr(tracker, "update_frames") and (job.others or f.sensor != "camera") else None
     if job.kind == "start":
         try:
-            start_result = tracker.start(f.points_C, job.state)
+            start_result = tracker.start(f.points_C, job.state) if frames is None else tracker.start_frames(frames)
             started = True
         except ValueError as exc:  # too few points in the pallet's box, a bad first frame
             err, started = f"tracking could not start: {exc}", False
     elif not started:
         err = "tracking not started"
+    elif frames is not None:
+        est = tracker.update_frames(frames, prior_T_o_pallet=job.prior_T_o_pallet)
     elif job.prior_T_o_pallet is None:
         est = tracker.update(f.points_C, job.state)
     else:

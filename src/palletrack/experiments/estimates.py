@@ -8,7 +8,7 @@ commands; what the tracker estimated is the controller's. :class:`EstimateRecord
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -21,7 +21,9 @@ class EstimateLog:
     """One row per episode row (SI units, radians): NaN where no new estimate was made.
 
     ``valid``: 1 valid, 0 invalid, NaN no update that step; ``elapsed_s``: the tracker's
-    compute time for the estimate.
+    compute time for the estimate; ``sensors`` / ``missing``: whose frames went into that
+    row's estimate and which sensors sent none (``()`` / None: no estimate, or the single
+    camera).
     """
 
     t: np.ndarray
@@ -29,6 +31,8 @@ class EstimateLog:
     height_offset: np.ndarray
     valid: np.ndarray
     elapsed_s: np.ndarray
+    sensors: list[tuple[str, ...]] = field(default_factory=list)
+    missing: list[str | None] = field(default_factory=list)
 
     @property
     def ok(self) -> np.ndarray:
@@ -47,9 +51,11 @@ class EstimateRecorder:
         self.on_progress = on_progress
         self.t_max = t_max
         self.rows: list[tuple[float, float, float, float, float]] = []
+        self.sources: list[tuple[tuple[str, ...], str | None]] = []
 
     def on_reset(self, env, obs) -> None:
         self.rows.clear()
+        self.sources.clear()
 
     def on_step(self, obs, cmd) -> None:
         info = self.ctl.last_info
@@ -61,6 +67,7 @@ class EstimateRecorder:
             self.rows.append((obs.t, e.relative_tilt, e.height_offset, 1.0, e.elapsed_s))
         else:
             self.rows.append((obs.t, math.nan, math.nan, 0.0, e.elapsed_s))
+        self.sources.append(((), None) if e is None else (tuple(e.sensors), e.missing))
         if self.on_progress is not None and len(self.rows) % 25 == 0:
             self.on_progress(obs.t, self.t_max)
 
@@ -70,4 +77,5 @@ class EstimateRecorder:
 
     def estimates(self) -> EstimateLog:
         a = np.array(self.rows, dtype=np.float64).reshape(-1, 5)
-        return EstimateLog(t=a[:, 0], relative_tilt=a[:, 1], height_offset=a[:, 2], valid=a[:, 3], elapsed_s=a[:, 4])
+        return EstimateLog(t=a[:, 0], relative_tilt=a[:, 1], height_offset=a[:, 2], valid=a[:, 3], elapsed_s=a[:, 4],
+                           sensors=[s for s, _ in self.sources], missing=[m for _, m in self.sources])

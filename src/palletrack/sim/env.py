@@ -5,7 +5,9 @@ Time
 The physics runs at ``sim.physics_hz``. :meth:`UnloadEnv.step` advances one controller
 period (``1 / sim.control_hz``, 20 ms by default). Within it, the truck state is sampled
 every ``1 / sim.truck_state_hz`` and the camera every ``1 / camera.rate_hz``, each on a
-physics step; an :class:`Observation` carries what arrived since the previous step
+physics step (with ``sensors:`` configured, every sensor at its own rate on the physics
+steps that are a multiple of all their periods' greatest common divisor); an
+:class:`Observation` carries what arrived since the previous step
 (``state`` / ``frame`` are ``None`` when nothing new arrived). Every period is a whole
 number of physics steps (:func:`palletrack.config.steps_per_period`, the one rate check).
 
@@ -15,6 +17,7 @@ physics in :mod:`.sensors`, the ground truth in :mod:`.truth`, episodes in :mod:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
@@ -22,12 +25,13 @@ import numpy as np
 
 from ..config import Config, steps_per_period
 from ..control import ForkCommand
-from ..kinematics import ForkState, make_camera
+from ..kinematics import ForkState, make_camera, make_sensors
 from ..tracking import Frame
 from .actuators import CommandShaper, ServoReferences
 from .camera import DepthCamera
 from .model import build_scene
 from .physics import Physics
+from .rig import RigFeed, SensorRig, make_sensor_rig
 from .scenarios import Scenario, get_scenario, scenario_config
 from .sensors import CameraFeed, TruckStateSensor
 from .truth import GroundTruth, TruthMeter
@@ -42,7 +46,8 @@ class Observation:
     ``state``: the truck state that arrived during this step (None if none did), stamped
     with its receive time (the simulated time) and the truck's own clock; ``frame``: the
     newest camera frame that arrived during this step (None if none did), stamped with its
-    capture time; ``truth``: ground truth at ``t`` (for logs and tests, never for a
+    capture time (with ``sensors:`` configured: the newest frame of any sensor, the other
+    sensors' newest in ``frame.others``); ``truth``: ground truth at ``t`` (for logs and tests, never for a
     controller).
     """
 
@@ -65,6 +70,9 @@ class UnloadEnv:
     seed : RNG seed (cabbage layout, sensor noise); default: the scenario's seed (or 0).
     camera_backend : overrides ``sim.camera.backend``.
     camera : False leaves the camera out (``env.camera`` is None, ``obs.frame`` always None).
+        With ``sensors:`` configured, the feed is every listed sensor
+        (:class:`~palletrack.sim.rig.RigFeed`) instead of the mast camera ``rgbd``;
+        ``env.camera`` is then None and ``env.rig`` holds the sensors.
 
     Usage::
 
@@ -95,7 +103,7 @@ class UnloadEnv:
         s = cfg.sim
         self.n_control = steps_per_period(s.physics_hz, s.control_hz, "sim.control_hz")
         self.n_state = steps_per_period(s.physics_hz, s.truck_state_hz, "sim.truck_state_hz")
-        self.n_camera = steps_per_period(s.physics_hz, cfg.camera.rate_hz, "camera.rate_hz")
+        self.n_camera = _camera_steps(cfg)
         seq = np.random.SeedSequence(self.seed)
         build_seed, self._noise_seed = seq.spawn(2)
         self.scene = build_scene(cfg, int(build_seed.generate_state(1)[0]))
@@ -105,8 +113,12 @@ class UnloadEnv:
         self.dt = 1.0 / s.physics_hz
         self.control_period = self.n_control * self.dt
         self.camera: DepthCamera | None = None
-        self.feed: CameraFeed | None = None
-        if camera:
+        self.feed: CameraFeed | RigFeed | None = None
+        self.rig: SensorRig | None = None
+        if camera and cfg.sensors:
+            self.rig = make_sensor_rig(cfg, self.physics.model, self.physics.data, camera_backend or s.camera.backend)
+            self.feed = RigFeed(self.rig, s.faults)
+        elif camera:
             cam = s.camera
             self.camera = DepthCamera(
                 self.physics.model,
@@ -131,6 +143,8 @@ class UnloadEnv:
     def close(self) -> None:
         if self.camera is not None:
             self.camera.close()
+        if self.rig is not None:
+            self.rig.close()
 
     def __enter__(self) -> "UnloadEnv":
         return self
@@ -146,12 +160,20 @@ class UnloadEnv:
     @property
     def camera_backend(self) -> str | None:
         """The depth camera's backend (``renderer`` | ``raycast``; None without a camera)."""
-        return self.camera.backend if self.camera is not None else None
+        cam = self.camera if self.camera is not None else self._rig_camera()
+        return cam.backend if cam is not None else None
+
+    def _rig_camera(self) -> DepthCamera | None:
+        """The first depth camera of the rig (None without one)."""
+        if self.rig is None:
+            return None
+        return next((d for d in self.rig.devices.values() if isinstance(d, DepthCamera)), None)
 
     @property
     def camera_fallback_reason(self) -> str | None:
         """Why ``auto`` fell back to ray casting (None if it did not)."""
-        return self.camera.fallback_reason if self.camera is not None else None
+        cam = self.camera if self.camera is not None else self._rig_camera()
+        return cam.fallback_reason if cam is not None else None
 
     def reset(self, seed: int | None = None) -> Observation:
         """Start the episode: place everything, let it settle for ``sim.settle_s``, return the
@@ -229,6 +251,16 @@ class UnloadEnv:
         st = self.physics.true_state()
         return ForkState(reach=st.reach, fork_height=st.fork_height, tilt=st.tilt, limit_switch=st.limit_switch,
                          odometry=st.odometry, stamp=self.t, truck_stamp=self.t)
+
+
+def _camera_steps(cfg: Config) -> int:
+    """Physics steps between camera instants: the mast camera's period, or with ``sensors:``
+    the greatest common divisor of every sensor's (each must be whole physics steps)."""
+    hz = cfg.sim.physics_hz
+    if not cfg.sensors:
+        return steps_per_period(hz, cfg.camera.rate_hz, "camera.rate_hz")
+    steps = [steps_per_period(hz, s.rate_hz, f"sensors.{s.name}.rate_hz") for s in make_sensors(cfg)]
+    return math.gcd(*steps)
 
 
 def _next_multiple(k: int, n: int) -> int:

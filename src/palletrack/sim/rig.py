@@ -7,6 +7,10 @@ site (its own ``lidar.noise_sigma_m`` / ``dropout_fraction``). :meth:`SensorRig.
 takes one cloud of each sensor whose period has come round, as stamped
 :class:`~palletrack.tracking.Frame` objects named after the sensor. With ``sensors:`` empty
 the rig is empty: the mast camera ``rgbd`` is the environment's own camera, as before.
+
+:class:`RigFeed` is the environment's camera feed when ``sensors:`` is set: it captures the
+rig and delivers what arrived in one controller step as one :class:`Frame` (the newest) whose
+``others`` are the other sensors' newest frames, each with its own stamp.
 """
 
 from __future__ import annotations
@@ -16,13 +20,17 @@ import math
 import mujoco
 import numpy as np
 
+from dataclasses import replace
+
+from ..config.sim import FaultConfig
 from ..kinematics import Sensor, make_sensors
 from ..tracking import Frame
 from .camera import DepthCamera
 from .lidar import SimLidar
 from .mjcf import sensor_site
+from .sensors import in_window
 
-__all__ = ["SensorRig", "make_sensor_rig"]
+__all__ = ["RigFeed", "SensorRig", "make_sensor_rig"]
 
 
 class SensorRig:
@@ -52,6 +60,51 @@ class SensorRig:
                 self._seq[s.name] += 1
                 self._next[s.name] = (math.floor(t * s.rate_hz + 1e-6) + 1) / s.rate_hz  # the next period after t
         return frames
+
+
+class RigFeed:
+    """Frames of every configured sensor: captured at each sensor's instants, delivered on
+    arrival (the :class:`~palletrack.sim.sensors.CameraFeed` interface).
+
+    Faults (``sim.faults``): ``camera_latency_s`` delays every sensor's frames (still
+    stamped at capture); ``camera_dropout_s`` silences the reference (first, mast) sensor
+    alone, as it does the single mast camera; ``camera_freeze_s`` does not apply here.
+    """
+
+    def __init__(self, rig: SensorRig, faults: FaultConfig):
+        if not rig.sensors:
+            raise ValueError("RigFeed: the rig has no sensors (sensors: is empty)")
+        if faults.camera_freeze_s is not None:
+            raise ValueError("sim.faults.camera_freeze_s is not simulated with sensors: configured")
+        self.rig = rig
+        self.faults = faults
+        self.reset(np.random.default_rng(0))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._pending: list[tuple[float, Frame]] = []
+
+    def capture(self, t: float) -> None:
+        reference = self.rig.sensors[0].name
+        dropped = in_window(self.faults.camera_dropout_s, t)
+        for f in self.rig.capture(t, self.rng):
+            if not (dropped and f.sensor == reference):
+                self._pending.append((t + self.faults.camera_latency_s, f))
+
+    def arrived(self, t: float) -> Frame | None:
+        """The newest frame that arrived by ``t`` (of the first sensor in ``sensors:`` order
+        among those stamped alike), with the other sensors' newest in ``others``."""
+        ready = [f for arrival, f in self._pending if arrival <= t + 1e-9]
+        self._pending = [(a, f) for a, f in self._pending if a > t + 1e-9]
+        newest: dict[str, Frame] = {}
+        for f in ready:  # in capture order: a later frame of a sensor supersedes its earlier one
+            newest[f.sensor] = f
+        if not newest:
+            return None
+        order = {s.name: k for k, s in enumerate(self.rig.sensors)}
+        frames = sorted(newest.values(), key=lambda f: order[f.sensor])
+        main = max(frames, key=lambda f: (f.stamp, -order[f.sensor]))  # the newest; on a tie the reference sensor
+        return replace(main, others=tuple(f for f in frames if f is not main))
 
 
 def make_sensor_rig(cfg, model: mujoco.MjModel, data: mujoco.MjData, backend: str = "auto") -> SensorRig:
