@@ -217,7 +217,8 @@ class DepthCamera:
         z32 = z.astype(np.float32)
         if rng is not None:
             sigma = np.float32(self.noise_sigma_m) + np.float32(self.noise_sigma_fraction) * z32
-            z32 += sigma * rng.standard_normal(z32.shape, dtype=np.float32)
+            with np.errstate(invalid="ignore"):  # inf (hit nothing) stays invalid below
+                z32 += sigma * rng.standard_normal(z32.shape, dtype=np.float32)
             if self.invalid_fraction > 0:
                 valid &= rng.random(z32.shape, dtype=np.float32) >= self.invalid_fraction
         z32[~valid] = np.nan

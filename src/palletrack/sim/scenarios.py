@@ -183,9 +183,9 @@ register(Scenario(
 ))
 
 # --- tall loads (issue 14): carton stacks of 1.2, 1.5 and 1.8 m -----------------------------
-# The mast camera alone (the controller's sensor); the chassis depth camera of
-# docs/tracker.md ("A second sensor") can be added with --set, and the simulator renders it
-# (sim.rig), but the controller's tracking loop does not take several sensors yet.
+# The mast camera alone; with --config src/palletrack/configs/two-sensors.yaml the mast
+# camera and a chassis depth camera (docs/tracker.md, "Several sensors") both feed the
+# closed loop (sim.rig.RigFeed -> MultiSensorTracker).
 for height in (1.2, 1.5, 1.8):
     register(Scenario(
         f"tall-carton-{height:g}",

@@ -1,0 +1,137 @@
+"""The closed loop on several sensors (issue 14): the simulator delivers every configured
+sensor's frames, the controller pairs each with the fork state at its own stamp, and a
+tall load goes down without drag with a mast camera and a chassis camera."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from palletrack.config import load_config
+from palletrack.control import ControllerParams, ForkCommand, Phase, UnloadController
+from palletrack.kinematics import ForkState, make_kinematics
+from palletrack.sim import UnloadEnv
+from palletrack.tracking import Frame
+
+#: the preset: the mast camera and a chassis camera looking up at the pallet's front (docs/tracker.md)
+TWO_SENSORS = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "two-sensors.yaml"
+MAST, CHASSIS = yaml.safe_load(TWO_SENSORS.read_text())["sensors"]
+SMALL = {"width_px": 64, "height_px": 48, "hfov_deg": 75, "vfov_deg": 65, "depth_range_m": [0.3, 6.0]}
+
+
+def _frames(overrides, seconds=0.5):
+    """(main frame's sensor and stamp, the others' sensors and stamps) per step that delivered one."""
+    cfg = load_config(overrides=overrides)
+    out = []
+    with UnloadEnv(cfg, camera_backend="raycast") as env:
+        obs = env.reset()
+        while True:
+            if obs.frame is not None:
+                f = obs.frame
+                assert f.points_C.ndim == 3 and f.points_C.shape[-1] == 3
+                out.append(((f.sensor, round(f.stamp, 3)), [(o.sensor, round(o.stamp, 3)) for o in f.others]))
+            if obs.t >= seconds - 1e-9:
+                return out
+            obs = env.step(ForkCommand.hold(0.0, Phase.LOWERING))
+
+
+def test_env_delivers_every_sensor_at_its_own_rate_and_the_mast_dropout_silences_the_mast_alone():
+    sensors = [{**MAST, "camera": {**SMALL, "rate_hz": 10}}, {**CHASSIS, "camera": {**SMALL, "rate_hz": 5}}]
+    base = {"sensors": sensors, "sim.load.kind": "none", "camera.rate_hz": 10}
+    got = _frames(base)
+    # both due at 0, 0.2, 0.4: one frame, the reference sensor's, the chassis camera's beside it
+    assert got == [(("mast", t), [("chassis", t)] if round(t * 10) % 2 == 0 else []) for t in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)]
+    # the mast camera drops out in [0.15, 0.35]: the chassis camera's frame at 0.2 comes alone
+    dropped = _frames({**base, "sim.faults.camera_dropout_s": [0.15, 0.35]})
+    assert dropped == [(("mast", 0.0), [("chassis", 0.0)]), (("mast", 0.1), []), (("chassis", 0.2), []),
+                       (("mast", 0.4), [("chassis", 0.4)]), (("mast", 0.5), [])]
+
+
+def test_env_refuses_a_freeze_fault_it_does_not_simulate_on_several_sensors():
+    cfg = load_config(overrides={"sensors": [MAST, CHASSIS], "sim.load.kind": "none", "sim.faults.camera_freeze_s": [1.0, 2.0]})
+    with pytest.raises(ValueError, match="camera_freeze_s"):
+        UnloadEnv(cfg, camera_backend="raycast")
+
+
+class _Jobs:
+    """A tracking runner that keeps the jobs it is given (what the controller submits)."""
+
+    dropped = 0
+
+    def __init__(self):
+        self.jobs = []
+
+    def submit(self, job, now):
+        self.jobs.append(job)
+
+    def poll(self, now):
+        return []
+
+    def close(self):
+        pass
+
+
+def test_controller_pairs_each_sensor_frame_with_the_fork_state_at_its_own_stamp():
+    kin = make_kinematics(load_config())
+    runner = _Jobs()
+    ctl = UnloadController(ControllerParams(switch_debounce=0.0), kin, None, runner)
+
+    def state(t):  # the fork lowers at 0.1 m/s and tilts at -1 deg/s
+        return ForkState(reach=0.0, fork_height=1.1 - 0.1 * t, tilt=math.radians(-1.0) * t, limit_switch=True, odometry=0.0)
+
+    pts = np.zeros((4, 3))
+    for k in range(3):
+        ctl.step(0.02 * k, state(0.02 * k), None)
+    others = (Frame(pts, 0.01, "chassis", 0), Frame(pts, 0.005, "lidar", 0), Frame(pts, -1.0, "old", 0))
+    ctl.step(0.06, state(0.06), Frame(pts, 0.04, "mast", 0, others))
+    (job,) = runner.jobs
+    assert job.kind == "start" and job.frame.sensor == "mast"
+    assert job.state.fork_height == pytest.approx(1.1 - 0.004)
+    # each other frame with the state at its own stamp; one older than the history is left out (and counted)
+    assert [f.sensor for f in job.others] == ["chassis", "lidar"]
+    for f, t in zip(job.others, (0.01, 0.005)):
+        assert f.stamp == t and f.state.fork_height == pytest.approx(1.1 - 0.1 * t)
+        assert f.state.tilt == pytest.approx(math.radians(-1.0) * t)
+    assert ctl.mem.rejections.get("old frame") == 1
+    assert [f.sensor for f in job.sensor_frames()] == ["mast", "chassis", "lidar"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["tall-carton-1.8"])
+def test_tall_load_with_mast_and_chassis_camera_unloads_without_drag(name):
+    from palletrack.experiments.runner import run_scenario
+
+    r = run_scenario(load_config(TWO_SENSORS), name)
+    rec = r.record
+    # physics truth, not the controller's claim
+    assert rec.outcome == "completed", rec.outcome_reason
+    assert rec.drag_mm <= 5.0
+    est = r.estimates
+    made = [k for k, v in enumerate(est.valid) if np.isfinite(v)]
+    assert len(made) > 20
+    # the estimates came from both sensors, and the valid ones are within the tracker's tolerance of the truth
+    assert sum(est.sensors[k] == ("mast", "chassis") for k in made) >= 0.9 * len(made)
+    assert np.mean(est.valid[made]) >= 0.9
+    assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
+
+
+@pytest.mark.slow
+def test_tall_load_keeps_tracking_when_the_mast_camera_drops_out():
+    from palletrack.experiments.runner import run_scenario
+
+    r = run_scenario(load_config(TWO_SENSORS), "tall-carton-1.5",
+                     extra_overrides=["sim.faults.camera_dropout_s=[2.0, 2.6]"])
+    rec = r.record
+    assert rec.drag_mm <= 5.0
+    assert rec.outcome == "completed" or (rec.outcome == "halted" and rec.halt_reason)
+    est = r.estimates
+    # estimates of frames stamped in the outage (ready sim.tracker_latency_s = 0.03 s after their frame)
+    during = [k for k, t in enumerate(est.t) if 2.0 < t < 2.6 and np.isfinite(est.valid[k])]
+    assert len(during) >= 2, "no estimates during the mast camera's outage"
+    for k in during:
+        assert est.sensors[k] == ("chassis",) and "no frame from mast" in est.missing[k]
+    # before it, both sensors
+    before = [k for k in range(during[0]) if np.isfinite(est.valid[k])]
+    assert est.sensors[before[-1]] == ("mast", "chassis")
