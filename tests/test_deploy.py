@@ -270,4 +270,4 @@ def test_azure_kinect_without_pyk4a_says_what_to_install(monkeypatch, capsys):
 
     assert main(["run", "--truck", "127.0.0.1:9", "--camera", "azure-kinect"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "pip install pyk4a" in err[0]
+    assert len(err) == 1 and "pip install 'palletrack[azure-kinect]'" in err[0] and "SDK" in err[0]

@@ -7,7 +7,7 @@ Sources (``palletrack run --camera SOURCE``):
   publishes). ``KEY``: the image topic (default ``link.image_topic``); the camera info is
   the topic beside it named ``camera_info`` (default ``link.info_topic``);
 - ``azure-kinect`` -- a live Azure Kinect (or a K4A-compatible Orbbec) through ``pyk4a``
-  (optional: ``pip install pyk4a``), NFOV unbinned depth, intrinsics and distortion from the
+  (optional: the ``[azure-kinect]`` extra, after Microsoft's SDK), NFOV unbinned depth, intrinsics and distortion from the
   device calibration.
 
 Every source unprojects depth with **its own** intrinsics (and distortion, where it has
@@ -311,7 +311,8 @@ class AzureKinectSource:
         try:
             import pyk4a
         except ImportError:
-            raise SetupError("the azure-kinect camera needs pyk4a and the Azure Kinect SDK: pip install pyk4a") from None
+            raise SetupError("the azure-kinect camera needs pyk4a and the Azure Kinect SDK: install the SDK, then "
+                             "pip install 'palletrack[azure-kinect]' (pyk4a)") from None
         rates = {5: pyk4a.FPS.FPS_5, 15: pyk4a.FPS.FPS_15, 30: pyk4a.FPS.FPS_30}
         if int(fps) not in rates:
             raise SetupError(f"Azure Kinect runs at 5, 15 or 30 fps, not {fps}")
