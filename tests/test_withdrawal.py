@@ -25,15 +25,19 @@ FAULT_FREE_MM = [2.02, 0.83, -4.91, 0.18, 0.05, -1.41, -0.09, -1.56, 0.31, -1.49
 
 def monitor() -> WithdrawalMonitor:
     state = ForkState(reach=0.1, fork_height=0.3, tilt=0.0, limit_switch=False, odometry=0.0, stamp=0.0)
-    return WithdrawalMonitor(PARAMS, 1.0, 0.0, state, (np.eye(4), 0.0))
+    return WithdrawalMonitor(PARAMS, 1.0, 0.0, state, (np.eye(4), 0.0), anchor_reach=0.0)
 
 
-def feed(series_m):
-    """Reasons (None or the halt) for estimates offset along x by ``series_m`` from their prior."""
+def feed(series_m, travel_m=None, reach_m=None):
+    """Reasons (None or the halt) for estimates offset along x by ``series_m`` from their
+    prior, the prior ``travel_m`` back from the anchor, the frame's reach reading ``reach_m``."""
     m, out = monitor(), []
-    for dx in series_m:
-        est = TrackingEstimate(valid=True, T_o_pallet=se3.translation(dx, 0.0, 0.0))
-        out.append(m.check_estimate(est, np.eye(4)))
+    n = len(series_m)
+    travel = np.zeros(n) if travel_m is None else travel_m
+    for dx, w, r in zip(series_m, travel, [None] * n if reach_m is None else reach_m):
+        prior = se3.translation(w, 0.0, 0.0)
+        est = TrackingEstimate(valid=True, T_o_pallet=se3.translation(w + dx + (r or 0.0), 0.0, 0.0))
+        out.append(m.check_estimate(est, prior, r))
     return out
 
 
@@ -44,8 +48,39 @@ def test_the_sweeps_fault_free_series_does_not_halt():
 def test_one_noisy_estimate_past_the_threshold_does_not_halt_two_do():
     d = PARAMS.withdraw_drag_halt
     assert feed([0.0, 0.0, 0.0, -2 * d, 0.0, 0.0]) == [None] * 6
-    reasons = feed([0.0, 0.0, 0.0, -1.5 * d, 0.0, -1.5 * d])
+    reasons = feed([0.0, 0.0, 0.0, -1.8 * d, 0.0, -1.8 * d])
     assert reasons[:5] == [None] * 5 and "closer to the truck" in reasons[5]
+
+
+def test_two_estimates_just_past_the_threshold_with_a_good_third_do_not_halt():
+    """The votes and their mean: sweep runs 188, 203 and 218 halted on two estimates
+    4.0-4.1 mm past with the third near zero (true drag <= 0.05 mm)."""
+    d = PARAMS.withdraw_drag_halt
+    assert feed([0.0, -1.05 * d, 0.2 * d, -1.05 * d]) == [None] * 4
+
+
+def test_the_reach_readings_noise_is_taken_out():
+    """A frame whose reach reads 3 mm more than the anchor's puts the pallet 3 mm further
+    in o; relative to the carriage it has not moved. Without the reading, it would halt."""
+    d = PARAMS.withdraw_drag_halt
+    series = [-1.5 * d] * 5
+    reach = [-1.5 * d] * 5  # the reading low by as much as the pallet seems closer
+    assert feed(series)[-1] is not None
+    assert feed([0.0] * 5, reach_m=reach) == [None] * 5
+
+
+def test_odometry_drift_within_its_allowance_does_not_halt_a_faster_creep_does():
+    """Odometry off by 0.8 x ``withdraw_odometry_drift`` of the travel over 1.2 m looks like a
+    creep of that rate: allowed. A pallet creeping at 2 x that rate halts, once past
+    ``withdraw_drag_halt`` + the allowance."""
+    eps, d = PARAMS.withdraw_odometry_drift, PARAMS.withdraw_drag_halt
+    travel = np.linspace(0.0, 1.2, 120)
+    assert feed(-0.8 * eps * travel, travel) == [None] * 120
+    creep = -2.0 * eps * travel
+    reasons = feed(creep, travel)
+    halted = next(i for i, r in enumerate(reasons) if r)
+    first_past = next(i for i, (c, w) in enumerate(zip(creep, travel)) if c < -(d + eps * w))
+    assert first_past <= halted <= first_past + VOTES[0] and "closer" in reasons[halted]
 
 
 @pytest.mark.parametrize("rate_mm", [1.0, 3.0])

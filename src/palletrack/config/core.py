@@ -256,6 +256,9 @@ class ControllerConfig(ConfigModel):
     odometry_speed_tolerance: float = PosFloat  # odometry faster than (1 + this) * commanded speed: halt
     withdraw_drag_halt_m: float = PosFloat  # tracking sees the pallet follow the fork by more than this: halt
     withdraw_odometry_disagreement_m: float = PosFloat  # pallet's apparent motion vs odometry: halt beyond this
+    # how far the truck's odometry may drift, as a fraction of the travel: both limits above grow
+    # by this times the distance withdrawn (a slower creep of the pallet is not told from drift)
+    withdraw_odometry_drift: float = Field(ge=0.0, le=0.1)
     state_history_s: float = PosFloat  # truck states kept to interpolate the state at a frame's stamp
     mode: Literal["paper", "fast"] = "paper"
     fast: FastModeConfig

@@ -102,6 +102,7 @@ controller:
   odometry_speed_tolerance: 0.5 # odometry faster than (1 + this) * commanded speed: halt
   withdraw_drag_halt_m: 0.004   # tracking sees the pallet follow the fork by more than this while withdrawing: halt
   withdraw_odometry_disagreement_m: 0.03  # the pallet's apparent motion and odometry differ by more: halt
+  withdraw_odometry_drift: 0.005  # odometry may be off by this fraction of the travel: both limits grow by it
   state_history_s: 1.0          # truck states kept to interpolate the state at a frame's stamp
   mode: paper                   # paper | fast (camera-rate tracking: faster descent and withdrawal)
   fast:

@@ -44,6 +44,7 @@ class ControllerParams:
     odometry_speed_tolerance: float = 0.5
     withdraw_drag_halt: float = 0.004
     withdraw_odometry_disagreement: float = 0.03
+    withdraw_odometry_drift: float = 0.005
     # mode "fast" (camera-rate tracking): see palletrack.control.fast
     mode: str = "paper"
     fast_lower_speed: float = 0.15
@@ -92,6 +93,7 @@ class ControllerParams:
             odometry_speed_tolerance=c.odometry_speed_tolerance,
             withdraw_drag_halt=c.withdraw_drag_halt_m,
             withdraw_odometry_disagreement=c.withdraw_odometry_disagreement_m,
+            withdraw_odometry_drift=c.withdraw_odometry_drift,
             mode=c.mode,
             fast_lower_speed=c.fast.lower_speed_m_s,
             fast_slow_clearance=c.fast.slow_clearance_m,

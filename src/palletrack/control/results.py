@@ -73,7 +73,7 @@ class ResultHandling:
                 m.rate_hz = hz if m.rate_hz == 0.0 else 0.7 * m.rate_hz + 0.3 * hz
             m.rate_stamp = r.frame_stamp
         if withdrawing_job:
-            reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet) if self.needs_tracking else None
+            reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet, job.state.reach) if self.needs_tracking else None
             if reason:
                 return self._halt(info, f"withdrawal: {reason}")
             m.withdraw_ok_stamp = max(m.withdraw_ok_stamp, r.frame_stamp)
@@ -110,7 +110,7 @@ class ResultHandling:
                 m.aligned.clear()
                 m.aligned_poses.clear()
             m.aligned.append(s.fork_height)
-            m.aligned_poses.append((est.T_o_pallet, s.odometry))
+            m.aligned_poses.append((est.T_o_pallet, s.odometry, s.reach))
         else:
             m.aligned.clear()
             m.aligned_poses.clear()

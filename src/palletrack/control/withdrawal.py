@@ -63,21 +63,26 @@ class WithdrawalMonitor:
         t0: float,
         state0: ForkState,
         anchor: tuple[np.ndarray, float] | None,
+        anchor_reach: float | None = None,
     ):
         """``anchor``: (estimated T_o_pallet, odometry at that estimate's frame), or None
-        when there is no tracker (the baseline): then only the truck state is watched."""
+        when there is no tracker (the baseline): then only the truck state is watched;
+        ``anchor_reach``: the reach reading the anchor was computed with (see
+        :meth:`check_estimate`)."""
         p = self.params = params
         self.t0 = t0
         self.odo0 = state0.odometry
         self.h0 = state0.fork_height
         self.tilt0 = state0.tilt
         self.anchor = anchor
+        self.anchor_reach = anchor_reach
         self.done_distance = insertion * math.cos(self.tilt0) + p.clear_margin
         self.distance_bound = self.done_distance + p.withdraw_distance_tolerance
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
         self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
         self._sides: deque[int] = deque(maxlen=VOTES[1])  # -1 closer, +1 further, 0 within, per estimate
+        self._offsets: deque[float] = deque(maxlen=VOTES[1])  # their x offsets from the prior (m)
 
     def withdrawn(self, s: ForkState) -> float:
         """Odometry travel backwards since the start (m)."""
@@ -130,19 +135,38 @@ class WithdrawalMonitor:
         # o moves with the chassis: a world-fixed point moves by -d in o when the chassis moves by d
         return se3.translation(-(odometry - odo_anchor), 0.0, 0.0) @ T_o_pallet
 
-    def check_estimate(self, est: TrackingEstimate, prior_T_o_pallet: np.ndarray) -> str | None:
-        """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None."""
+    def allowance(self, prior_T_o_pallet: np.ndarray) -> float:
+        """How far odometry may have drifted at this prior (m): ``withdraw_odometry_drift``
+        times the travel since the anchor (the prior sits that far from the anchor)."""
+        if self.anchor is None:
+            return 0.0
+        travel = abs(float(prior_T_o_pallet[0, 3] - self.anchor[0][0, 3]))
+        return self.params.withdraw_odometry_drift * travel
+
+    def check_estimate(self, est: TrackingEstimate, prior_T_o_pallet: np.ndarray, reach: float | None = None) -> str | None:
+        """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None.
+        ``reach``: the reach reading of the estimate's frame. The camera rides on the reach
+        carriage, so an estimate in o carries that reading's noise (1.9 mm in sweep run 54,
+        as much as the depth noise); the reach does not move while unloading, so the offset
+        is taken relative to the carriage: the reading's difference from the anchor's is
+        taken out."""
         p = self.params
         dx = float(est.T_o_pallet[0, 3] - prior_T_o_pallet[0, 3])
-        self._sides.append(-1 if dx < -p.withdraw_drag_halt else (1 if dx > p.withdraw_odometry_disagreement else 0))
-        if self._sides.count(-1) >= VOTES[0]:
+        if reach is not None and self.anchor_reach is not None:
+            dx -= reach - self.anchor_reach
+        drift = self.allowance(prior_T_o_pallet)
+        closer, further = p.withdraw_drag_halt + drift, p.withdraw_odometry_disagreement + drift
+        self._offsets.append(dx)
+        self._sides.append(-1 if dx < -closer else (1 if dx > further else 0))
+        recent = [o for o, side in zip(self._offsets, self._sides) if side != 1]
+        if self._sides.count(-1) >= VOTES[0] and sum(recent) / len(recent) < -closer:
             return (
-                f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it: it follows the fork "
-                "(drag starting) or odometry over-reports"
+                f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it (limit "
+                f"{1000 * closer:.1f} mm): it follows the fork (drag starting) or odometry over-reports"
             )
         if self._sides[-1] == 1:
             return (
-                f"the pallet is {1000 * dx:.1f} mm further from the truck than odometry puts it: the truck moved more "
-                "than odometry says (odometry frozen or slipping)"
+                f"the pallet is {1000 * dx:.1f} mm further from the truck than odometry puts it (limit "
+                f"{1000 * further:.1f} mm): the truck moved more than odometry says (odometry frozen or slipping)"
             )
         return None

@@ -10,7 +10,9 @@ and returns a :class:`Check`: a statistic and the threshold above which it fails
 - ``residuals``: the inlier RMSE of the fit over the RMSE of the start frame's own
   points against the reference at the start pose (:func:`baseline_fit`, measured once at
   ``start``: the same sensor, surfaces and noise, no motion). A fit stuck on a wrong
-  pose leaves residuals several times that baseline.
+  pose leaves residuals several times that baseline. The limit grows with the pallet's
+  range from the camera over its range at start (depth noise grows with range: at the end
+  of a 1.17 m withdrawal the right pose's RMSE was 2.8 times the start's, sweep run 94).
 - ``parts``: the pallet itself (reference points up to ``split_height`` above the deck:
   deck top, near face) and the load (above it) must agree on the pallet's pitch. One
   weighted Gauss-Newton step from the joint solution is taken on each part's rows alone
@@ -146,16 +148,21 @@ def baseline_fit(reference: Reference, points_C0: np.ndarray, max_distance: floa
     return Baseline(rmse=rmse, fitness=float(ok.mean()) if ok.size else float("nan"), num_points=int(r.size))
 
 
-def _residual_check(inlier_rmse: float, baseline: Baseline, params: IntegrityParams) -> Check:
+def _residual_check(inlier_rmse: float, baseline: Baseline, params: IntegrityParams, range_ratio: float = 1.0) -> Check:
     if not (math.isfinite(baseline.rmse) and baseline.rmse > 0 and math.isfinite(inlier_rmse)):
         return Check("residuals", float("nan"), params.max_rmse_ratio, applicable=False, note="no baseline")
     ratio = inlier_rmse / baseline.rmse
+    # depth noise grows with range: a pallet seen from further away than at start (the truck
+    # backing out) leaves larger residuals on the right pose; never tighter than at start
+    scale = max(1.0, range_ratio) if math.isfinite(range_ratio) else 1.0
+    limit = params.max_rmse_ratio * scale
+    further = f", x{scale:.2f} for the range" if scale > 1.0 else ""
     return Check(
         "residuals",
         ratio,
-        params.max_rmse_ratio,
+        limit,
         note=f"inlier RMSE {1000 * inlier_rmse:.1f} mm is {ratio:.1f} times the start frame's {1000 * baseline.rmse:.1f} mm "
-        f"(limit {params.max_rmse_ratio:.1f}): the fit is off the surfaces",
+        f"(limit {limit:.1f}{further}): the fit is off the surfaces",
     )
 
 
@@ -211,14 +218,17 @@ def check_integrity(
     baseline: Baseline | None,
     registration: RegistrationParams,
     params: IntegrityParams,
+    range_ratio: float = 1.0,
 ) -> Integrity:
-    """Run the checks on a registration's final linearization."""
+    """Run the checks on a registration's final linearization. ``range_ratio``: the
+    pallet's distance from the camera now over its distance at start (the residual check's
+    limit scales with it when above 1: depth noise grows with range)."""
     if not params.enabled:
         return Integrity.skipped()
     if res is None:
         return Integrity.not_checked("the registration gave no residuals")
     checks = []
     if baseline is not None:
-        checks.append(_residual_check(inlier_rmse, baseline, params))
+        checks.append(_residual_check(inlier_rmse, baseline, params, range_ratio))
     checks.append(_part_check(res, reference, registration.free_indices, params))
     return Integrity.of(tuple(checks))

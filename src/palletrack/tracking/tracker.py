@@ -364,7 +364,9 @@ class PalletTracker:
             )
         if reg.fitness < gates.min_fitness:
             return TrackingEstimate.invalid(f"fitness {reg.fitness:.2f} below the floor {gates.min_fitness:.2f}", **numbers)
-        integrity = check_integrity(reg.residuals, reg.inlier_rmse, self.reference, self._baseline, self.registration, self.integrity)
+        range_ratio = float(np.linalg.norm(reg.T_C_P[:3, 3]) / max(np.linalg.norm(self.reference.T_C0_P[:3, 3]), 1e-6))
+        integrity = check_integrity(reg.residuals, reg.inlier_rmse, self.reference, self._baseline, self.registration,
+                                    self.integrity, range_ratio)
         if not integrity.ok:
             return TrackingEstimate.invalid(f"integrity check failed: {integrity.reason}", integrity=integrity, **numbers)
         motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._placement.T_fork_pallet, self._pallet_pitch0)
