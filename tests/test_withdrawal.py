@@ -119,21 +119,19 @@ SWEEP_RUN_7 = (
 
 
 @pytest.mark.slow
-def test_the_sweeps_false_alarm_run_withdraws_until_the_pallet_really_moves():
-    """Closed loop, the physics as judge. This pallet does start to slide with the fork (run
-    without the pallet check it ends ``dragged``, 5.3 mm): the check must not halt at the
-    start of the withdrawal, and must halt before the drag limit (measured: halted after
-    0.64 m of withdrawal, 3.1 mm of true drag then, 3.7 mm at the end)."""
+def test_the_sweeps_run_7_with_its_old_landing_halts_before_the_pallet_slides():
+    """Closed loop, the physics as judge. With the landing speed of code ac742a4 the tines
+    bear on the pocket and the pallet goes with the fork: without the pallet check the run
+    ends ``dragged`` (5.3 mm). Measured relative to the reach carriage (23702d1), the check
+    sees the push at once: halted after 36 mm of withdrawal, the estimate 9.0 mm closer than
+    odometry, 0.67 mm of true drag. (Before, in frame o, the reach reading's noise hid it
+    until 0.64 m and 3.1 mm.)"""
     from palletrack.experiments.runner import run_scenario
 
-    # the landing speed of code ac742a4, with which the tines bear on the pocket and the
-    # pallet slides with the fork (the default is slower now: the test below)
     sets = [*SWEEP_RUN_7, "controller.fast.contact_speed_max_m_s=0.10"]
     rec = run_scenario(load_config(), "flat-carton", controller="proposed", seed=951025, extra_overrides=sets).record
-    assert rec.outcome in ("completed", "halted"), (rec.outcome, rec.outcome_reason)
-    assert rec.drag_mm <= 5.0
-    if rec.outcome == "halted":
-        assert "follows the fork" in rec.halt_reason and rec.truck_travel_m > 0.2, (rec.halt_reason, rec.truck_travel_m)
+    assert rec.outcome == "halted" and "follows the fork" in rec.halt_reason, (rec.outcome, rec.outcome_reason)
+    assert rec.drag_mm <= 2.0
 
 
 @pytest.mark.slow

@@ -253,7 +253,9 @@ def _targets(rows: list[dict]) -> str:
     done = sum(r["outcome"] == "completed" for r in clean)
     infeasible = [r for r in prop if not r["feasible"]]
     inf_halted = [r for r in infeasible if r["outcome"] == "halted"]
-    inf_tilt = [r for r in inf_halted if "tilt" in (_reason(r) or "").lower()]
+    # with a fault, halting on the fault's symptom before the tilt is reached is right too
+    inf_clean = [r for r in infeasible if r["fault"] == "none"]
+    inf_tilt = [r for r in inf_halted if r["fault"] == "none" and "tilt" in (_reason(r) or "").lower()]
     rate = done / len(clean) if clean else float("nan")
 
     def ok(flag: bool) -> str:
@@ -266,8 +268,9 @@ def _targets(rows: list[dict]) -> str:
          ok(not unexplained)],
         [f"completed on feasible fault-free runs >= {TARGET_COMPLETION:.0%}", f"{done}/{len(clean)} = {_pct(done, len(clean))}",
          ok(bool(clean) and rate >= TARGET_COMPLETION)],
-        ["infeasible runs halted (reason naming the tilt)", f"{len(inf_halted)}/{len(infeasible)} halted, "
-         f"{len(inf_tilt)} naming the tilt", ok(len(inf_tilt) == len(infeasible))],
+        ["infeasible runs halted (fault-free ones naming the tilt)", f"{len(inf_halted)}/{len(infeasible)} halted, "
+         f"{len(inf_tilt)}/{len(inf_clean)} fault-free naming the tilt",
+         ok(len(inf_halted) == len(infeasible) and len(inf_tilt) == len(inf_clean))],
     ]
     return _table(["target", "count", "status"], rows_t) + f"\n\n{len(prop)} runs of the proposed controller.\n"
 
