@@ -219,6 +219,11 @@ class FastModeConfig(ConfigModel):
     # fast withdrawal: at most this far per tracking estimate (how far a starting drag can go
     # unseen), at most withdraw_speed_m_s
     withdraw_per_frame_m: float = PosFloat
+    # before withdrawing: the pallet's pitch (in o) must have settled -- the mean of the second
+    # half of the last settle_window_s differs from the first half's by at most this (a sprung
+    # bed goes on sinking for seconds after the release)
+    settle_window_s: float = PosFloat
+    settle_max_change_deg: float = PosFloat
 
 
 class ControllerConfig(ConfigModel):

@@ -116,6 +116,8 @@ controller:
                                 # the lift's lag carries the fork on by speed x lag after the switch
                                 # opens (docs/controller.md: 0.10 drove tilted tips into the pocket)
     withdraw_per_frame_m: 0.015 # fast withdrawal: at most this far per tracking estimate
+    settle_window_s: 0.6        # withdraw only once the pallet's pitch has settled over this window:
+    settle_max_change_deg: 0.02 #   its two halves' means differ by at most this (a sprung bed sinks on)
 
 sim:                            # MuJoCo dynamics simulator (palletrack.sim); README "Simulator"
   physics_hz: 600               # physics step 1/600 s: 50 Hz control and 5/10/15/30 Hz camera divide it

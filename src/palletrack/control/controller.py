@@ -270,6 +270,8 @@ class UnloadController(InputIntake, ResultHandling):
             # the switch says released; the tracker must agree that the pallet rests before
             # the fork backs out (else the witness above halts after witness_timeout_s)
             return self._command(info, 0.0, 0.0)
+        if p.mode == "fast" and self.needs_tracking and not fast.settled(p, m, m.align_since):
+            return self._command(info, 0.0, 0.0)  # the surface still moves (a sprung bed sinking on)
         self._start_withdrawal(info, now, s)
         return self._withdrawing(info, now, s)
 

@@ -5,6 +5,9 @@
   pallet is well clear of it, the fork lowers at ``fast_lower_speed`` and pre-tilts to it.
 - Near and at contact the paper's rule is the authority, at the paper's 10 mm per estimate:
   ``lower_speed x tracking rate / 5 Hz``, at most ``fast_contact_speed_max``.
+- Before withdrawing, the pallet's pitch must have settled (:func:`settled`): a sprung bed
+  goes on sinking for seconds after the release, and a fork that backs out meanwhile ends
+  up to 0.5 deg off the pallet (``bench/unload.py`` sweep-7 at 062c670).
 - Withdrawal: the paper's speed for the first ``fast_withdraw_slow_distance``, then
   ``fast_withdraw_per_frame x tracking rate``, at most ``fast_withdraw_speed``, while the
   resting pallet's last check is fresh.
@@ -24,7 +27,7 @@ from ..tracking.surface import SurfaceEstimate, estimate_surface
 from .memory import Memory
 from .params import ControllerParams
 
-__all__ = ["surface_job", "descent_speed", "withdraw_speed", "tracking_rate"]
+__all__ = ["surface_job", "descent_speed", "withdraw_speed", "tracking_rate", "record_pitch", "settled"]
 
 
 def surface_job(kin: TruckKinematics, frame: Frame, state: ForkState) -> Callable[[], SurfaceEstimate]:
@@ -63,3 +66,30 @@ def withdraw_speed(p: ControllerParams, m: Memory, now: float, withdrawn: float)
         return p.withdraw_speed
     per_frame = p.fast_withdraw_per_frame * tracking_rate(p, m, now)
     return max(p.withdraw_speed, min(per_frame, p.fast_withdraw_speed))
+
+
+def record_pitch(p: ControllerParams, m: Memory, stamp: float, pitch_change: float) -> None:
+    """Keep a valid ALIGNING estimate's pallet pitch (change since start, in o) for :func:`settled`."""
+    if np.isfinite(pitch_change):
+        m.pallet_pitch.append((stamp, float(pitch_change)))
+    horizon = stamp - 2.0 * p.fast_settle_window
+    while m.pallet_pitch and m.pallet_pitch[0][0] < horizon:
+        m.pallet_pitch.pop(0)
+
+
+def settled(p: ControllerParams, m: Memory, since: float) -> bool:
+    """The pallet's pitch has stopped changing: estimates since ``since`` (the start of
+    ALIGNING) span at least ``fast_settle_window`` and, over the last window, the mean of
+    its second half is within ``fast_settle_max_change`` of the first half's (means, not
+    extremes: one estimate's noise must not hold the withdrawal)."""
+    pts = [(t, v) for t, v in m.pallet_pitch if t >= since]
+    if len(pts) < 2 or pts[-1][0] - pts[0][0] < p.fast_settle_window:
+        return False
+    t_end = pts[-1][0]
+    window = [(t, v) for t, v in pts if t >= t_end - p.fast_settle_window]
+    mid = t_end - 0.5 * p.fast_settle_window
+    first = [v for t, v in window if t < mid]
+    second = [v for t, v in window if t >= mid]
+    if not first or not second:
+        return False
+    return abs(float(np.mean(second)) - float(np.mean(first))) <= p.fast_settle_max_change

@@ -63,6 +63,7 @@ class Memory:
     surface: SurfaceEstimate | None = None  # fast mode: newest valid landing-surface measurement
     surface_stamp: float = -math.inf
     surface_height: float = math.nan  # fork height at that frame
+    pallet_pitch: list[tuple[float, float]] = field(default_factory=list)  # fast mode: (frame stamp, pallet pitch change) while ALIGNING
     rate_hz: float = 0.0  # tracking rate: smoothed 1 / interval between valid estimates' frames
     rate_stamp: float = -math.inf
     events: list[tuple[float, str]] = field(default_factory=list)

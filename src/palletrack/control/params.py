@@ -55,6 +55,8 @@ class ControllerParams:
     surface_max_age: float = 0.3
     fast_contact_speed_max: float = 0.05
     fast_withdraw_per_frame: float = 0.015
+    fast_settle_window: float = 0.6
+    fast_settle_max_change: float = math.radians(0.02)
 
     def __post_init__(self):
         if self.mode not in ("paper", "fast"):
@@ -103,4 +105,6 @@ class ControllerParams:
             surface_max_age=c.fast.surface_max_age_s,
             fast_contact_speed_max=c.fast.contact_speed_max_m_s,
             fast_withdraw_per_frame=c.fast.withdraw_per_frame_m,
+            fast_settle_window=c.fast.settle_window_s,
+            fast_settle_max_change=math.radians(c.fast.settle_max_change_deg),
         )

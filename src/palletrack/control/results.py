@@ -19,6 +19,7 @@ import numpy as np
 
 from ..tracking.estimate import TrackingEstimate
 from ..tracking.surface import SurfaceEstimate
+from . import fast
 from .command import ForkCommand, Phase
 from .intake import ACTIVE
 from .memory import StepInfo
@@ -79,6 +80,8 @@ class ResultHandling:
             m.withdraw_ok_stamp = max(m.withdraw_ok_stamp, r.frame_stamp)
             return None
         m.estimate, m.estimate_stamp, m.estimate_state = est, r.frame_stamp, job.state
+        if p.mode == "fast" and self.phase is Phase.ALIGNING:
+            fast.record_pitch(p, m, r.frame_stamp, est.pallet_tilt_change)
         if not self.needs_tracking:
             return None
         if abs(est.relative_roll) > p.max_roll:
