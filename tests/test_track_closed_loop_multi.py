@@ -49,10 +49,25 @@ def test_env_delivers_every_sensor_at_its_own_rate_and_the_mast_dropout_silences
                        (("mast", 0.4), [("chassis", 0.4)]), (("mast", 0.5), [])]
 
 
-def test_env_refuses_a_freeze_fault_it_does_not_simulate_on_several_sensors():
-    cfg = load_config(overrides={"sensors": [MAST, CHASSIS], "sim.load.kind": "none", "sim.faults.camera_freeze_s": [1.0, 2.0]})
-    with pytest.raises(ValueError, match="camera_freeze_s"):
-        UnloadEnv(cfg, camera_backend="raycast")
+def test_env_freezes_the_mast_camera_alone_with_several_sensors():
+    """``camera_freeze_s`` on the reference sensor (``sim.faults.sensors.<name>`` does the
+    others): its frames in the window repeat the last cloud before it, new stamps; the
+    chassis camera's stay fresh."""
+    sensors = [{**MAST, "camera": {**SMALL, "rate_hz": 10}}, {**CHASSIS, "camera": {**SMALL, "rate_hz": 10}}]
+    cfg = load_config(overrides={"sensors": sensors, "sim.load.kind": "none", "camera.rate_hz": 10,
+                                 "sim.faults.camera_freeze_s": [0.15, 0.35]})
+    clouds = {}
+    with UnloadEnv(cfg, camera_backend="raycast") as env:
+        obs = env.reset()
+        while obs.t < 0.5 - 1e-9:
+            if obs.frame is not None:
+                for f in (obs.frame, *obs.frame.others):
+                    clouds[(f.sensor, round(f.stamp, 3))] = f.points_C
+            obs = env.step(ForkCommand(lift_velocity=-0.3, tilt_reference=0.0, drive_velocity=0.0, phase=Phase.LOWERING))
+    same = lambda a, b: np.array_equal(a, b, equal_nan=True)  # noqa: E731
+    assert same(clouds[("mast", 0.2)], clouds[("mast", 0.1)]) and same(clouds[("mast", 0.3)], clouds[("mast", 0.1)])
+    assert not same(clouds[("mast", 0.4)], clouds[("mast", 0.1)])
+    assert not same(clouds[("chassis", 0.2)], clouds[("chassis", 0.1)])
 
 
 class _Jobs:
@@ -115,6 +130,22 @@ def test_tall_load_with_mast_and_chassis_camera_unloads_without_drag(name):
     assert sum(est.sensors[k] == ("mast", "chassis") for k in made) >= 0.9 * len(made)
     assert np.mean(est.valid[made]) >= 0.9
     assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
+
+
+@pytest.mark.slow
+def test_tall_load_with_a_miscalibrated_chassis_camera_unloads_without_drag():
+    """The chassis camera's true mount 10 mm further forward and pitched 1 deg more than
+    configured (``sim.faults.sensors.chassis``): its points disagree with the mast
+    camera's a little more as the fork moves. Measured (this commit): completed, drag
+    0.03 mm, tilt error RMS 0.12 deg (under 0.1 deg with it exact: the test above)."""
+    from palletrack.experiments.runner import run_scenario
+
+    r = run_scenario(load_config(TWO_SENSORS), "tall-carton-1.8", extra_overrides=[
+        'sim.faults.sensors={"chassis": {"rpy_error_deg": [0, 1.0, 0], "xyz_error_m": [0.01, 0, 0]}}'])
+    rec = r.record
+    assert rec.drag_mm <= 5.0
+    assert rec.outcome == "completed", rec.outcome_reason
+    assert abs(rec.final_true_relative_tilt_deg) <= 0.25
 
 
 @pytest.mark.slow

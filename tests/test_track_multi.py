@@ -144,3 +144,26 @@ def test_mast_camera_and_chassis_lidar_within_tolerance_lidar_alone_never_wrong(
     assert worst[0] < TOL_DEG and worst[1] < TOL_M, worst
     alone = _run(rig, frames, clouds, ["lidar"])  # sparse and noisy: it says invalid rather than guess
     assert all(err < 0.25 for err, _ in _errors(alone)), _errors(alone)
+
+
+def test_the_multi_sensor_tracker_measures_the_placement_on_the_reference_image(rig):
+    """The pallet 8 cm further out, 2 cm left, turned 2 deg (the simulator's
+    ``pallet_offset_m`` / ``pallet_yaw_deg``): measured on the mast camera's start image as
+    the single-camera tracker does; a start without the reference sensor's image keeps the
+    configured placement and says why."""
+    from palletrack.kinematics import ForkState, se3
+    from palletrack.synthetic import ground_plane, render_sensors
+
+    cfg, kin, sensors = rig
+    p = cfg.pallet
+    state = ForkState(reach=0.1, fork_height=1.2, tilt=0.0, limit_switch=True)
+    true = se3.translation(0.08, 0.02, 0.0) @ kin.T_fork_pallet @ se3.rot_z(math.radians(2.0))
+    model = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="carton")
+    casters = {s.name: make_synthetic_sensor(s, DepthNoise.like_simulator(cfg), seed=k + 3) for k, s in enumerate(sensors)}
+    clouds = render_sensors(casters, sensors, kin, state, model, kin.T_o_fork(state) @ true, [ground_plane()])
+    tracker = MultiSensorTracker(kin, list(sensors), **tracker_kwargs(cfg))
+    found = tracker.start_frames([SensorFrame(n, clouds[n], state) for n in ("mast", "chassis")])
+    assert found.measured and found is tracker.placement, found.reason
+    assert abs(found.dx - 0.08) < 0.01 and abs(found.dy - 0.02) < 0.01 and abs(math.degrees(found.yaw) - 2.0) < 0.5
+    alone = MultiSensorTracker(kin, list(sensors), **tracker_kwargs(cfg)).start_frames([SensorFrame("chassis", clouds["chassis"], state)])
+    assert not alone.measured and "reference sensor 'mast'" in alone.reason

@@ -93,3 +93,60 @@ def test_no_sensors_list_no_rig():
     scene = build_scene(cfg)
     assert "sensor_" not in scene.xml
     assert make_sensor_rig(cfg, scene.model, mujoco.MjData(scene.model)).sensors == ()
+
+
+def test_a_sensors_mount_error_moves_the_sensor_the_kinematics_do_not_know_it(sim):
+    """``sim.faults.sensors.<name>``: the world's chassis camera sits 20 mm higher and looks
+    1 deg further down than configured; the controller's kinematics keep the nominal pose."""
+    cfg, *_ = sim
+    bad = load_config(overrides={"sensors": SENSORS, "sim.load.kind": "none", "camera.rate_hz": 10,
+                                 "sim.faults.sensors": {"chassis": {"xyz_error_m": [0, 0, 0.02], "rpy_error_deg": [0, 1.0, 0]}}})
+    scene = build_scene(bad)
+    ph = Physics(scene)
+    ph.reset()
+    mujoco.mj_forward(ph.model, ph.data)
+    rig = make_sensor_rig(bad, ph.model, ph.data, backend="raycast")
+    try:
+        nominal = ph.T_W_o() @ sensor_by_name(make_sensors(bad), "chassis").T_o_S(ph.kin, ph.true_state())
+        built = rig.devices["chassis"].T_W_C()
+        # the optical frame's z is the body's x; positive pitch looks down
+        dz = built[2, 3] - nominal[2, 3]
+        down = math.degrees(math.asin(-built[2, 2]) - math.asin(-nominal[2, 2]))
+        assert dz == pytest.approx(0.02, abs=1e-6) and down == pytest.approx(1.0, abs=1e-3)
+        np.testing.assert_allclose(rig.devices["lidar"].T_W_S(),
+                                   ph.T_W_o() @ sensor_by_name(make_sensors(bad), "lidar").T_o_S(ph.kin, ph.true_state()),
+                                   atol=1e-9)
+    finally:
+        rig.close()
+
+
+def test_per_sensor_dropout_and_freeze_reach_only_their_sensor(sim):
+    from palletrack.sim.rig import RigFeed
+
+    cfg, scene, ph, _ = sim
+    faults = load_config(overrides={"sensors": SENSORS, "sim.faults.sensors": {
+        "lidar": {"dropout_s": [0.1, 0.25]}, "chassis": {"freeze_s": [0.15, 0.3]}}}).sim.faults
+    rig = make_sensor_rig(cfg, ph.model, ph.data, backend="raycast")  # its own schedule from t = 0
+    feed = RigFeed(rig, faults)
+    got = {"chassis": [], "lidar": []}
+    for k in range(41):  # 0.4 s at 100 Hz; both sensors at 10 Hz
+        t = k * 0.01
+        _set_joints(ph, 0.6 + 0.5 * t, 0.0)  # the fork moves: a fresh cloud differs
+        feed.capture(t)
+        f = feed.arrived(t)
+        for fr in ([f, *f.others] if f is not None else []):
+            got[fr.sensor].append((round(fr.stamp, 2), fr.points_C))
+    assert [s for s, _ in got["lidar"]] == [0.0, 0.3, 0.4]  # 0.1 and 0.2 dropped
+    stamps = [s for s, _ in got["chassis"]]
+    assert stamps == [0.0, 0.1, 0.2, 0.3, 0.4]
+    clouds = dict(got["chassis"])
+    np.testing.assert_array_equal(clouds[0.2], clouds[0.1])  # frozen: the last cloud before the window
+    assert not np.array_equal(clouds[0.3], clouds[0.1], equal_nan=True)
+    rig.close()
+
+
+def test_a_fault_for_a_sensor_that_is_not_configured_is_refused():
+    from palletrack.config import ConfigError
+
+    with pytest.raises(ConfigError, match="sim.faults.sensors.side: no such sensor"):
+        load_config(overrides={"sensors": SENSORS, "sim.faults.sensors": {"side": {"dropout_s": [0, 1]}}})

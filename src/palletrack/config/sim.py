@@ -9,7 +9,7 @@ speeds against the actuators) are in :mod:`palletrack.config.tree`.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -270,6 +270,25 @@ class InitialStateConfig(ConfigModel):
     chassis_x_m: float  # chassis offset along x of the world (the surface stays put)
 
 
+_Offset = Annotated[float, Field(ge=-0.5, le=0.5)]  # m
+_Turn = Annotated[float, Field(ge=-10.0, le=10.0)]  # deg
+
+
+class SensorFaultConfig(ConfigModel):
+    """Faults of one sensor of ``sensors:`` (``sim.faults.sensors.<name>``): ``dropout_s``
+    (no frames in the window), ``freeze_s`` (its last cloud before the window repeated with
+    new stamps), and a mount the controller does not know about: the true sensor sits
+    ``xyz_error_m`` further (in its link) and is turned by ``rpy_error_deg`` more than its
+    configured ``mount``."""
+
+    dropout_s: Window | None = None
+    freeze_s: Window | None = None
+    xyz_error_m: tuple[_Offset, _Offset, _Offset] = (0.0, 0.0, 0.0)
+    rpy_error_deg: tuple[_Turn, _Turn, _Turn] = (0.0, 0.0, 0.0)
+
+    _windows = field_validator("dropout_s", "freeze_s")(lambda v: window(v))
+
+
 class FaultConfig(ConfigModel):
     """Faults the simulator injects (all off by default). Times are simulated seconds from
     the run's start; a window is ``[start, end]``.
@@ -285,7 +304,10 @@ class FaultConfig(ConfigModel):
       t reaches the controller at t + latency, still stamped t;
     - ``state_dropout_s``: no truck state in the window; ``state_clock_offset_s``: added to
       the truck's own stamps (``ForkState.truck_stamp``) only;
-    - ``tilt_sensor_bias_deg``: added to the reported tilt.
+    - ``tilt_sensor_bias_deg``: added to the reported tilt;
+    - ``sensors``: per sensor of ``sensors:`` by name, its own dropout, freeze and mount
+      error (:class:`SensorFaultConfig`); the ``camera_*`` keys above are the mast camera's
+      (with ``sensors:`` set, ``camera_dropout_s`` silences the first sensor).
 
     Calibration errors the controller does not know about (the simulated world is built
     with them, the controller's config keeps the nominal values):
@@ -314,6 +336,7 @@ class FaultConfig(ConfigModel):
     mast_slope_error: float = Field(ge=-0.5, le=0.5)
     pallet_offset_m: tuple[float, float]
     pallet_yaw_deg: float = Field(ge=-5.0, le=5.0)
+    sensors: dict[str, SensorFaultConfig] = Field(default_factory=dict)
 
     @field_validator("limit_switch_stuck", mode="before")
     @classmethod

@@ -152,6 +152,18 @@ def _fault_problems(cfg: Config) -> list[str]:
             problems.append(
                 f"sim.faults.{key}: window [{w[0]:g}, {w[1]:g}] ends after controller.timeout_s ({limit:g} s)"
             )
+    names = [s.name for s in cfg.sensors]
+    for name, sf in f.sensors.items():
+        if name not in names:
+            problems.append(
+                f"sim.faults.sensors.{name}: no such sensor in sensors: "
+                f"({', '.join(names) if names else 'sensors: is empty; the mast camera has the camera_* faults'})"
+            )
+        for key in ("dropout_s", "freeze_s"):
+            w = getattr(sf, key)
+            if w is not None and w[1] > limit:
+                problems.append(f"sim.faults.sensors.{name}.{key}: window [{w[0]:g}, {w[1]:g}] ends after "
+                                f"controller.timeout_s ({limit:g} s)")
     for key in ("odometry_freeze_at_s", "limit_switch_stuck_at_s"):
         at = getattr(f, key)
         if at is not None and at > limit:

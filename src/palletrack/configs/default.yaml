@@ -253,6 +253,7 @@ sim:                            # MuJoCo dynamics simulator (palletrack.sim); RE
     mast_slope_error: 0.0       # true inner-mast slopes = truck.mast.slopes * (1 + this)
     pallet_offset_m: [0.0, 0.0] # pallet placed [dx further out along the tines, dy to the left]
     pallet_yaw_deg: 0.0         # and turned about z by this
+    sensors: {}                 # per sensor of sensors: by name: {dropout_s, freeze_s, xyz_error_m, rpy_error_deg}
 
 link:                           # deployment: truck link and live camera (palletrack.deploy, docs/deploy.md)
   command_timeout_s: 0.2        # truck side: no valid command for this long -> stop lift and drive, hold tilt

@@ -38,6 +38,7 @@ def world_config(cfg: Config) -> Config:
     ``camera_pitch_error_deg`` more and moved by ``camera_xyz_error_m`` (inner-mast frame),
     the inner-mast slopes scaled by ``1 + mast_slope_error``. Without faults: ``cfg`` itself."""
     f = cfg.sim.faults
+    cfg = _sensor_mounts_as_built(cfg)
     if f.camera_pitch_error_deg == 0.0 and not any(f.camera_xyz_error_m) and f.mast_slope_error == 0.0:
         return cfg
     t = cfg.truck
@@ -47,6 +48,24 @@ def world_config(cfg: Config) -> Config:
     })
     mast = t.mast.model_copy(update={"slopes": tuple(s * (1.0 + f.mast_slope_error) for s in t.mast.slopes)})
     return cfg.model_copy(update={"truck": t.model_copy(update={"camera_mount": mount, "mast": mast})})
+
+
+def _sensor_mounts_as_built(cfg: Config) -> Config:
+    """``cfg`` with each sensor's mount moved by its ``sim.faults.sensors.<name>`` error."""
+    errors = {n: e for n, e in cfg.sim.faults.sensors.items() if any(e.xyz_error_m) or any(e.rpy_error_deg)}
+    if not errors:
+        return cfg
+    built = []
+    for s in cfg.sensors:
+        e = errors.get(s.name)
+        if e is not None:
+            m = s.mount
+            s = s.model_copy(update={"mount": m.model_copy(update={
+                "xyz_m": tuple(a + b for a, b in zip(m.xyz_m, e.xyz_error_m)),
+                "rpy_deg": tuple(a + b for a, b in zip(m.rpy_deg, e.rpy_error_deg)),
+            })})
+        built.append(s)
+    return cfg.model_copy(update={"sensors": tuple(built)})
 
 
 def pallet_on_fork(kin: TruckKinematics, cfg: Config) -> np.ndarray:

@@ -67,29 +67,42 @@ class RigFeed:
     arrival (the :class:`~palletrack.sim.sensors.CameraFeed` interface).
 
     Faults (``sim.faults``): ``camera_latency_s`` delays every sensor's frames (still
-    stamped at capture); ``camera_dropout_s`` silences the reference (first, mast) sensor
-    alone, as it does the single mast camera; ``camera_freeze_s`` does not apply here.
+    stamped at capture); ``camera_dropout_s`` / ``camera_freeze_s`` act on the reference
+    (first, mast) sensor, as they do on the single mast camera; ``sensors.<name>.dropout_s``
+    / ``freeze_s`` on the sensor named (a frozen sensor repeats its last cloud from before
+    the window, with new stamps and numbers).
     """
 
     def __init__(self, rig: SensorRig, faults: FaultConfig):
         if not rig.sensors:
             raise ValueError("RigFeed: the rig has no sensors (sensors: is empty)")
-        if faults.camera_freeze_s is not None:
-            raise ValueError("sim.faults.camera_freeze_s is not simulated with sensors: configured")
         self.rig = rig
         self.faults = faults
+        reference = rig.sensors[0].name
+        self._dropout = {n: f.dropout_s for n, f in faults.sensors.items()}
+        self._freeze = {n: f.freeze_s for n, f in faults.sensors.items()}
+        for windows, w in ((self._dropout, faults.camera_dropout_s), (self._freeze, faults.camera_freeze_s)):
+            if w is not None:
+                if windows.get(reference) is not None:
+                    raise ValueError(f"sim.faults: the reference sensor {reference!r} has two windows of the same fault "
+                                     "(camera_* and sensors.<name>.*)")
+                windows[reference] = w
         self.reset(np.random.default_rng(0))
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
         self._pending: list[tuple[float, Frame]] = []
+        self._last: dict[str, Frame] = {}  # each sensor's newest cloud from outside a freeze
 
     def capture(self, t: float) -> None:
-        reference = self.rig.sensors[0].name
-        dropped = in_window(self.faults.camera_dropout_s, t)
         for f in self.rig.capture(t, self.rng):
-            if not (dropped and f.sensor == reference):
-                self._pending.append((t + self.faults.camera_latency_s, f))
+            if in_window(self._dropout.get(f.sensor), t):
+                continue
+            if in_window(self._freeze.get(f.sensor), t) and f.sensor in self._last:
+                f = replace(self._last[f.sensor], stamp=f.stamp, seq=f.seq)
+            else:
+                self._last[f.sensor] = f
+            self._pending.append((t + self.faults.camera_latency_s, f))
 
     def arrived(self, t: float) -> Frame | None:
         """The newest frame that arrived by ``t`` (of the first sensor in ``sensors:`` order

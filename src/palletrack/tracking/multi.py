@@ -36,7 +36,7 @@ from .crop import LoadExtent, measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
-from .placement import nominal_placement
+from .placement import Placement, measure_placement, nominal_placement
 from .observability import DOF_NAMES
 from .reference import build_reference
 from .sampling import crop, downsample, sample_crop_with_share
@@ -147,25 +147,28 @@ class MultiSensorTracker(PalletTracker):
         return dict(self._baselines)
 
     # ------------------------------------------------------------------ API
-    def start(self, points_C: np.ndarray, state: ForkState) -> None:
+    def start(self, points_C: np.ndarray, state: ForkState) -> Placement:
         """Start on one cloud of the reference sensor (:meth:`start_frames`)."""
-        self.start_frames([SensorFrame(self.sensors[0].name, points_C, state)])
+        return self.start_frames([SensorFrame(self.sensors[0].name, points_C, state)])
 
     def update(self, points_C: np.ndarray, state: ForkState, *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate:
         """Track on one cloud of the reference sensor (:meth:`update_frames`)."""
         return self.update_frames([SensorFrame(self.sensors[0].name, points_C, state)], prior_T_o_pallet=prior_T_o_pallet)
 
-    def start_frames(self, frames: Sequence[SensorFrame]) -> None:
+    def start_frames(self, frames: Sequence[SensorFrame]) -> Placement:
         """Keep the pallet as all these frames see it as the reference (the pallet assumed
-        flat on the fork). Raises :class:`TooFewPoints` when all the sensors together see
-        fewer than ``gates.min_points`` points of it, :class:`MalformedInput` for a
-        malformed frame or an unknown or repeated sensor."""
+        flat on the fork) and return where it sits on the fork: measured on the reference
+        sensor's image as :meth:`PalletTracker.start` does, nominal (with the reason) when
+        the reference sensor sent no depth image. Raises :class:`TooFewPoints` when all the
+        sensors together see fewer than ``gates.min_points`` points of it,
+        :class:`MalformedInput` for a malformed frame or an unknown or repeated sensor."""
         frames = self._check(frames)
         self.reset()
         c = self.crop_settings
         state0 = _latest(frames).state
         T_C0_fork = self.kinematics.T_C_fork(state0)
-        T_C0_P = T_C0_fork @ self.kinematics.T_fork_pallet  # the nominal placement (no placement step here)
+        placement = self._measure_placement(frames)
+        T_C0_P = T_C0_fork @ placement.T_fork_pallet
         inputs = [self._input(f, T_C0_fork, state0, None) for f in frames]
         top, extent = c.above_top, None
         if c.adaptive:
@@ -212,8 +215,22 @@ class MultiSensorTracker(PalletTracker):
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
         self._state0 = state0
-        self._placement = nominal_placement(self.kinematics, "not measured by the multi-sensor tracker")
-        self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_pallet(state0))
+        self._placement = placement
+        self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_fork(state0) @ placement.T_fork_pallet)
+        return placement
+
+    def _measure_placement(self, frames: Sequence[SensorFrame]) -> Placement:
+        """The pallet's placement on the fork from the reference sensor's start image (the
+        fork at that frame's own state: the pallet rides the fork, so it holds for all)."""
+        ref = self.sensors[0]
+        f = next((f for f in frames if f.sensor == ref.name), None)
+        if self.placement_params is None:
+            return nominal_placement(self.kinematics, "not measured (tracker built without placement parameters)")
+        if f is None or ref.camera is None or f.points.ndim != 3:
+            return nominal_placement(self.kinematics, f"not measured: no depth image of the reference sensor {ref.name!r} at start")
+        T_C_fork = self.kinematics.T_C_fork(f.state)
+        return measure_placement(f.points, T_C_fork, self.kinematics, ref.camera,
+                                 lambda p: self._off_tines(p, T_C_fork, mask=True), self.placement_params)
 
     def update_frames(self, frames: Sequence[SensorFrame], *, prior_T_o_pallet: np.ndarray | None = None) -> TrackingEstimate:
         """One estimate from the frames of any subset of the sensors, at the state of the
