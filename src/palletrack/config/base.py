@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-__all__ = ["ConfigModel", "Range", "Window", "Size3", "ordered", "positive_range", "window", "PosFloat", "NonNegFloat"]
+__all__ = ["ConfigModel", "Range", "Window", "Size3", "ordered", "positive_range", "SensorRange", "window", "PosFloat", "NonNegFloat"]
 
 
 class ConfigModel(BaseModel):
@@ -42,6 +42,10 @@ def positive_range(value: Range) -> Range:
     if value[0] <= 0.0:
         raise ValueError("minimum range must be > 0")
     return value
+
+
+#: A sensor's range of distances ``[min, max]`` in metres, checked by :func:`positive_range`.
+SensorRange = Annotated[Range, AfterValidator(positive_range)]
 
 
 def window(value: Window | None) -> Window | None:

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .base import ConfigModel, NonNegFloat, PosFloat, Range, ordered, positive_range
+from .base import ConfigModel, NonNegFloat, PosFloat, Range, SensorRange, ordered
 
 __all__ = [
     "MastConfig",
@@ -97,17 +97,12 @@ class CameraConfig(ConfigModel):
     height_px: int = Field(gt=0)
     hfov_deg: float = Field(gt=0.0, lt=180.0)
     vfov_deg: float = Field(gt=0.0, lt=180.0)
-    depth_range_m: Range
+    depth_range_m: SensorRange
     rate_hz: float = Field(gt=0.0, le=30.0)
     #: a calibrated camera's focal lengths [fx, fy] in pixels (null: from hfov_deg/vfov_deg)
     focal_px: tuple[float, float] | None = None
     #: its principal point [cx, cy] in pixels, 0 at the first pixel's centre (null: centred)
     principal_point_px: tuple[float, float] | None = None
-
-    @field_validator("depth_range_m")
-    @classmethod
-    def _positive(cls, v: Range) -> Range:
-        return positive_range(v)
 
     @field_validator("focal_px")
     @classmethod

@@ -23,7 +23,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .base import ConfigModel, Range, positive_range
+from .base import ConfigModel, SensorRange
 from .core import CameraConfig
 
 __all__ = ["LINKS", "SensorMountConfig", "LidarConfig", "SensorConfig", "configured_sensors", "DEFAULT_SENSOR"]
@@ -61,15 +61,10 @@ class LidarConfig(ConfigModel):
     vertical_angles_deg: tuple[Annotated[float, Field(ge=-90.0, le=90.0)], ...] = Field(min_length=1)
     horizontal_resolution_deg: float = Field(gt=0.0, le=10.0)
     horizontal_fov_deg: float = Field(default=360.0, gt=0.0, le=360.0)
-    range_m: Range
+    range_m: SensorRange
     noise_sigma_m: float = Field(default=0.01, ge=0.0, le=0.2)
     dropout_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
     rate_hz: float = Field(gt=0.0, le=30.0)
-
-    @field_validator("range_m")
-    @classmethod
-    def _range(cls, v: Range) -> Range:
-        return positive_range(v)
 
     @field_validator("vertical_angles_deg")
     @classmethod
