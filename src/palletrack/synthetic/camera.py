@@ -22,7 +22,7 @@ import numpy as np
 from ..kinematics import CameraIntrinsics, make_camera, se3
 from .scene import Plane, SceneModel
 
-__all__ = ["DepthNoise", "NO_NOISE", "SyntheticDepthCamera", "make_synthetic_camera", "first_hits", "plane_hits"]
+__all__ = ["DepthNoise", "NO_NOISE", "SyntheticDepthCamera", "make_synthetic_camera", "first_hits", "body_hits", "plane_hits"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +104,14 @@ def first_hits(origin: np.ndarray, dirs: np.ndarray, model: SceneModel, best: np
     return best
 
 
+def body_hits(T_o_S: np.ndarray, dirs_S: np.ndarray, model: SceneModel, T_o_body: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """``best`` (n,) ray parameters lowered where the rays ``t * dirs_S`` from a sensor at
+    ``T_o_S`` hit ``model`` (a rigid body at ``T_o_body``) first (:func:`first_hits` in
+    the body's frame)."""
+    T_B_S = se3.invert(T_o_body) @ T_o_S
+    return first_hits(T_B_S[:3, 3], dirs_S @ T_B_S[:3, :3].T, model, best)
+
+
 def plane_hits(T_o_S: np.ndarray, dirs_S: np.ndarray, planes: Sequence[Plane], best: np.ndarray) -> np.ndarray:
     """``best`` (n,) ray parameters lowered where the rays ``t * dirs_S`` from a sensor at
     ``T_o_S`` hit one of the planes (within its edge) first."""
@@ -169,9 +177,9 @@ class SyntheticDepthCamera:
         if window is None:
             return
         u0, u1, v0, v1 = window
-        dirs = rays_C[v0:v1, u0:u1].reshape(-1, 3) @ T_pallet_C[:3, :3].T
         sub = depth[v0:v1, u0:u1].reshape(-1)
-        depth[v0:v1, u0:u1] = first_hits(T_pallet_C[:3, 3], dirs, model, sub).reshape(v1 - v0, u1 - u0)
+        hits = body_hits(T_o_C, rays_C[v0:v1, u0:u1].reshape(-1, 3), model, T_o_body, sub)
+        depth[v0:v1, u0:u1] = hits.reshape(v1 - v0, u1 - u0)
 
     # ------------------------------------------------------------------ artefacts
     def _mixed_pixels(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:

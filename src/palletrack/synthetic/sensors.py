@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from ..kinematics import ForkState, LidarPattern, Sensor, TruckKinematics, se3
-from .camera import DepthNoise, SyntheticDepthCamera, first_hits, plane_hits
+from .camera import DepthNoise, SyntheticDepthCamera, body_hits, plane_hits
 from .scene import Plane, SceneModel
 
 __all__ = ["LidarNoise", "SyntheticLidar", "make_synthetic_sensor", "render_sensors", "bed_edge"]
@@ -60,8 +60,7 @@ class SyntheticLidar:
         dirs = self.pattern.ray_directions
         r = plane_hits(T_o_S, dirs, planes, np.full(dirs.shape[0], np.inf))
         for body, T_o_body in [(model, T_o_pallet), *others]:
-            T_B_S = se3.invert(se3.check_transform(T_o_body, "body pose")) @ T_o_S
-            r = first_hits(T_B_S[:3, 3], dirs @ T_B_S[:3, :3].T, body, r)
+            r = body_hits(T_o_S, dirs, body, se3.check_transform(T_o_body, "body pose"), r)
         r[~np.isfinite(r)] = np.nan
         return r
 
