@@ -7,6 +7,10 @@ arrives while it is busy waits in a single slot, and a newer frame replaces it (
 one is counted in ``dropped``): after a slow frame the tracker goes on with the newest frame,
 never with a backlog.
 
+Every runner shares the same two rules: :func:`supersede` (which job takes the waiting
+slot) and :func:`run_job` (one job through the tracker); another runner (e.g. the deployed
+tracking process, ``palletrack.deploy.tracking_process``) uses them too.
+
 Two runners with that behaviour:
 
 - :class:`ThreadedRunner` runs the tracker in a worker thread; a result becomes available
@@ -36,7 +40,7 @@ from ..tracking.estimate import TrackingEstimate
 from ..tracking.frame import Frame
 from ..tracking.multi import SensorFrame
 
-__all__ = ["TrackingJob", "TrackingResult", "TrackingRunner", "ScheduledRunner", "ThreadedRunner", "TrackerLike"]
+__all__ = ["TrackingJob", "TrackingResult", "TrackingRunner", "ScheduledRunner", "ThreadedRunner", "TrackerLike", "run_job", "supersede"]
 
 
 class TrackerLike(Protocol):
@@ -99,7 +103,7 @@ class TrackingRunner(Protocol):
     def close(self) -> None: ...
 
 
-def _supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
+def supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
     """The job that takes the single slot when ``job`` arrives: a start that has not run yet
     is never lost -- the newer frame becomes the start."""
     if queued is not None and queued.kind == "start":
@@ -107,8 +111,12 @@ def _supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
     return job
 
 
-def _run(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object, object]:
-    """Run one job; returns (estimate, error, started, compute seconds, extra, what start returned)."""
+def run_job(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object, object]:
+    """Run one job through ``tracker``; ``started``: whether the tracker has started.
+
+    Returns (estimate, error, started, compute seconds, extra, what start returned). A
+    :class:`ValueError` from ``start`` becomes ``error``, an update before a start is not
+    run; anything else the tracker raises propagates."""
     t0 = time.perf_counter()
     f = job.frame
     est, err, start_result = None, None, None
@@ -148,7 +156,7 @@ class ScheduledRunner:
         self._pending: list[TrackingResult] = []
 
     def _begin(self, job: TrackingJob, t_begin: float) -> None:
-        est, err, self._started, compute, extra, start_result = _run(self.tracker, job, self._started)
+        est, err, self._started, compute, extra, start_result = run_job(self.tracker, job, self._started)
         latency = compute if self.latency_s is None else self.latency_s
         self._free_at = t_begin + latency
         self._pending.append(TrackingResult(job, est, err, self._free_at, compute, extra, start_result))
@@ -160,7 +168,7 @@ class ScheduledRunner:
             return
         if self._queued is not None:
             self.dropped += 1
-        self._queued = _supersede(self._queued, job)
+        self._queued = supersede(self._queued, job)
 
     def _advance(self, now: float) -> None:
         if self._queued is not None and self._free_at <= now:
@@ -202,7 +210,7 @@ class ThreadedRunner:
                     return
                 job, self._queued = self._queued, None
             try:
-                est, err, started, compute, extra, start_result = _run(self.tracker, job, self._started)
+                est, err, started, compute, extra, start_result = run_job(self.tracker, job, self._started)
             except BaseException as exc:  # re-raised in the control thread by poll()
                 with self._cv:
                     self._error = exc
@@ -215,7 +223,7 @@ class ThreadedRunner:
         with self._cv:
             if self._queued is not None:
                 self.dropped += 1
-            self._queued = _supersede(self._queued, job)
+            self._queued = supersede(self._queued, job)
             self._cv.notify()
 
     def poll(self, now: float) -> list[TrackingResult]:

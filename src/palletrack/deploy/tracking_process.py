@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..control.tracking_runner import TrackingJob, TrackingResult, _run, _supersede
+from ..control.tracking_runner import TrackingJob, TrackingResult, run_job, supersede
 from ..tracking.frame import Frame
 
 __all__ = ["ProcessRunner", "start_deaf_to_ctrl_c"]
@@ -72,7 +72,7 @@ def _worker(conn, cfg) -> None:
                 points = np.ndarray(shape, dtype=dtype, buffer=slots[name].buf)
             job = TrackingJob(Frame(points, stamp, sensor, seq), state, kind, prior)
             try:
-                est, err, started, compute, _, start_result = _run(tracker, job, started)
+                est, err, started, compute, _, start_result = run_job(tracker, job, started)
             except BaseException:
                 conn.send(("error", traceback.format_exc()))
                 return
@@ -118,7 +118,7 @@ class ProcessRunner:
                 return
             if self._queued is not None:
                 self.dropped += 1
-            self._queued = _supersede(self._queued, job)
+            self._queued = supersede(self._queued, job)
 
     def poll(self, now: float) -> list[TrackingResult]:
         with self._cv:
