@@ -42,22 +42,14 @@ class _LiveBag(BagRecorder):
     def step(self, t: float, states: list, frame, command, events: list[str], calls: list) -> None:
         bag, m = self.bag, self.m
         for s in states:
-            self._state = s
-            bag.write("/truck/state", t, m.truck_state(s))
+            self.write_state(t, s)
         if frame is not None:
-            self._write_frame(t, SimpleNamespace(points_C=frame[0], stamp=frame[1]))
+            self.write_frame(t, SimpleNamespace(points_C=frame[0], stamp=frame[1]))
         bag.write("/palletrack/command", t, m.command(t, command))
-        if command.phase.value != self._phase or events:
-            bag.write("/palletrack/phase", t, m.phase(t, command.phase.value, command.halt_reason, "; ".join(events)))
-            self._phase = command.phase.value
+        self.write_phase(t, command, events)
         for call in calls:
-            self._write_call(t, call)
-        out = []
-        if self._state is not None:
-            out.append(m.transform(t, "o", "fork", self.kin.T_o_fork(self._state)))
-            out.append(m.transform(t, "o", "camera", self.kin.T_o_rgbd(self._state)))
-        if self._est_tf is not None:
-            out.append(m.transform(self._est_tf[0], "o", "pallet_estimate", self._est_tf[1]))
+            self.write_call(t, call)
+        out = self.pose_transforms(t)
         if out:
             bag.write("/tf", t, m.tf(out))
 

@@ -182,19 +182,16 @@ class BagRecorder:
     def on_step(self, obs, command) -> None:
         bag, m, t = self.bag, self.m, obs.t
         if obs.state is not None:
-            self._state = obs.state
-            bag.write("/truck/state", t, m.truck_state(obs.state))
+            self.write_state(t, obs.state)
         if obs.frame is not None:
-            self._write_frame(t, obs.frame)
+            self.write_frame(t, obs.frame)
         bag.write("/palletrack/command", t, m.command(t, command))
         events = self.ctl.events
-        if command.phase.value != self._phase or len(events) > self._n_events:
-            text = "; ".join(e for _, e in events[self._n_events:])
-            bag.write("/palletrack/phase", t, m.phase(t, command.phase.value, command.halt_reason, text))
-            self._phase, self._n_events = command.phase.value, len(events)
+        if self.write_phase(t, command, [e for _, e in events[self._n_events:]]):
+            self._n_events = len(events)
         if self._calls is not None:
             for call in self._calls.calls:
-                self._write_call(t, call)
+                self.write_call(t, call)
             self._calls.calls.clear()
         bag.write("/sim/truth", t, m.truth(obs.truth))
         bag.write("/tf", t, m.tf(self._transforms(obs)))
@@ -207,8 +204,15 @@ class BagRecorder:
             self.bag.close()
             self.bag = None
 
-    # --- parts ------------------------------------------------------------------------
-    def _write_frame(self, t: float, frame) -> None:
+    # --- parts (also for a recorder fed without a simulator: deploy/run_record.py) -------
+    def write_state(self, t: float, state) -> None:
+        """``/truck/state`` at log time ``t``; ``state`` becomes the newest (:meth:`pose_transforms`)."""
+        self._state = state
+        self.bag.write("/truck/state", t, self.m.truck_state(state))
+
+    def write_frame(self, t: float, frame) -> None:
+        """The depth frame (``points_C`` organized (H, W, 3) in m, ``stamp`` in s) as
+        ``/camera/depth/image_float`` (32FC1), ``image_raw`` (16UC1, mm) and ``camera_info``."""
         points_C = frame.points_C
         if points_C.ndim != 3:
             raise ValueError(f"recording needs organized (H, W, 3) frames, got shape {points_C.shape}")
@@ -218,7 +222,19 @@ class BagRecorder:
         self.bag.write("/camera/depth/image_raw", t, m.depth_image(s, depth_mm(z32), "16UC1"))
         self.bag.write("/camera/depth/camera_info", t, m.camera_info(s, self.intr))
 
-    def _write_call(self, t: float, call: TrackerCall) -> None:
+    def write_phase(self, t: float, command, events: list[str]) -> bool:
+        """``/palletrack/phase`` when ``command``'s phase differs from the last one written or
+        there are new ``events`` (their texts, joined by "; "); True if it was written."""
+        if command.phase.value == self._phase and not events:
+            return False
+        text = "; ".join(events)
+        self.bag.write("/palletrack/phase", t, self.m.phase(t, command.phase.value, command.halt_reason, text))
+        self._phase = command.phase.value
+        return True
+
+    def write_call(self, t: float, call: TrackerCall) -> None:
+        """``/palletrack/estimate`` of one tracker call; a valid estimate becomes the newest
+        (:meth:`pose_transforms`) and, with the call's points, gives ``/palletrack/pallet_points``."""
         m = self.m
         self.bag.write("/palletrack/estimate", t,
                        m.tracker_call(call.stamp, call.kind, call.state, call.prior_T_o_pallet, call.estimate, call.start_error))
@@ -227,6 +243,18 @@ class BagRecorder:
             self._est_tf = (call.stamp, est.T_o_pallet)
             if call.points_C is not None:
                 self.bag.write("/palletrack/pallet_points", t, m.points(call.stamp, self._cropped(call)))
+
+    def pose_transforms(self, t: float) -> list:
+        """The ``/tf`` transforms of what the truck side knows: o -> fork and o -> camera from
+        the newest state (stamped ``t``), o -> pallet_estimate from the newest valid estimate
+        (stamped as its frame); empty before either."""
+        m, out = self.m, []
+        if self._state is not None:
+            out.append(m.transform(t, "o", "fork", self.kin.T_o_fork(self._state)))
+            out.append(m.transform(t, "o", "camera", self.kin.T_o_rgbd(self._state)))
+        if self._est_tf is not None:
+            out.append(m.transform(self._est_tf[0], "o", "pallet_estimate", self._est_tf[1]))
+        return out
 
     def _cropped(self, call: TrackerCall) -> np.ndarray:
         """The frame's points in the tracking box at the estimated pose (what ICP matched)."""
@@ -242,13 +270,8 @@ class BagRecorder:
 
     def _transforms(self, obs) -> list:
         m, t, g = self.m, obs.t, obs.truth
-        out = [m.transform(t, "o", "fork_true", g.T_o_fork), m.transform(t, "o", "pallet_true", g.T_o_pallet)]
-        if self._state is not None:
-            out.append(m.transform(t, "o", "fork", self.kin.T_o_fork(self._state)))
-            out.append(m.transform(t, "o", "camera", self.kin.T_o_rgbd(self._state)))
-        if self._est_tf is not None:
-            out.append(m.transform(self._est_tf[0], "o", "pallet_estimate", self._est_tf[1]))
-        return out
+        return [m.transform(t, "o", "fork_true", g.T_o_fork), m.transform(t, "o", "pallet_true", g.T_o_pallet),
+                *self.pose_transforms(t)]
 
 
 class BagRecorders:
