@@ -16,14 +16,13 @@ from palletrack.deploy.camera import (
     CameraMismatch,
     ClockOffset,
     Unprojector,
-    _distort,
     check_intrinsics,
     info_topic_beside,
     parse_camera_spec,
 )
 from palletrack.deploy.errors import SetupError
 from palletrack.deploy.proxy import Faults, UdpProxy
-from palletrack.kinematics import CameraIntrinsics, make_camera
+from palletrack.kinematics import CameraIntrinsics, distortion, make_camera
 
 # sensor_msgs/Image, stamp 5 s 123 ns, frame "depth_camera_link", 2x3 16UC1
 # [[500, 0, 1234], [3000, 0, 2000]] mm: bytes as rosbags 0.11.9 serializes them (ROS 2 Humble)
@@ -122,7 +121,7 @@ def test_distorted_rays_project_back_onto_their_pixels(model, d):
     # the Azure Kinect's NFOV unbinned depth camera (NOTES.md); pixels within its valid radius
     intr = CameraIntrinsics(width=640, height=576, fx=504.61, fy=504.73, cx=332.78, cy=348.83, min_depth=0.5, max_depth=3.86)
     rays = Unprojector(intr, model, d).rays.astype(np.float64)
-    xd, yd = _distort(rays[..., 0], rays[..., 1], model, d)
+    xd, yd = distortion.distort(rays[..., 0], rays[..., 1], distortion.coefficients(model, d))
     u, v = intr.fx * xd + intr.cx, intr.fy * yd + intr.cy
     uu, vv = np.meshgrid(np.arange(640.0), np.arange(576.0))
     inside = np.hypot((uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy) < 0.6

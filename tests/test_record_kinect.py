@@ -189,7 +189,8 @@ def test_frames_lists_the_recording_and_writes_the_unprojected_frame_as_ply(reco
 
 def test_a_camera_info_with_the_factory_lens_unprojects_like_the_mkv_reader(recording, rays):
     """A foreign bag's rational_polynomial CameraInfo goes through deploy's Unprojector
-    (fixed-point inverse); the .mkv reader has its own Newton inverse: they must agree."""
+    (fixed-point inverse); the .mkv reader uses the Newton inverse (both of
+    palletrack.kinematics.distortion): they must agree."""
     from palletrack.deploy.camera import Unprojector
     from palletrack.kinematics import CameraIntrinsics
 

@@ -30,7 +30,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ..kinematics import CameraIntrinsics
+from ..kinematics import CameraIntrinsics, distortion
 from ..tracking import Frame
 from .errors import SetupError
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, CdrError, decode_camera_info, decode_image, image_depth_m, topic_key
@@ -110,38 +110,11 @@ class Unprojector:
         return self.rays * depth_m[..., None]
 
 
-def _coefficients(model: str, d: tuple[float, ...]) -> tuple[float, ...]:
-    k = list(d) + [0.0] * (8 - len(d))
-    if model == "plumb_bob":
-        k[5:8] = [0.0, 0.0, 0.0]
-    return tuple(k[:8])  # k1 k2 p1 p2 k3 k4 k5 k6
-
-
-def _radial_tangential(x, y, k):
-    k1, k2, p1, p2, k3, k4, k5, k6 = k
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return radial, dx, dy
-
-
-def _distort(x, y, model: str, d: tuple[float, ...]):
-    """Normalized image coordinates through the lens model (OpenCV's equations)."""
-    radial, dx, dy = _radial_tangential(x, y, _coefficients(model, d))
-    return x * radial + dx, y * radial + dy
-
-
 def _undistort(xd, yd, model: str, d: tuple[float, ...], iterations: int = 100):
-    """The inverse of :func:`_distort`, by OpenCV's fixed point ``x = (xd - dx) / radial``."""
-    if model not in ("plumb_bob", "rational_polynomial"):
+    """The lens model inverted by OpenCV's fixed point (:func:`~palletrack.kinematics.distortion.undistort_fixed_point`)."""
+    if model not in distortion.DISTORTION_MODELS:
         raise CameraMismatch(f"distortion model {model!r} not supported (plumb_bob or rational_polynomial)")
-    k = _coefficients(model, d)
-    x, y = xd.copy(), yd.copy()
-    for _ in range(iterations):
-        radial, dx, dy = _radial_tangential(x, y, k)
-        x, y = (xd - dx) / radial, (yd - dy) / radial
-    return x, y
+    return distortion.undistort_fixed_point(xd, yd, distortion.coefficients(model, d), iterations)
 
 
 def intrinsics_from_info(info: CameraInfo, depth_range: tuple[float, float]) -> CameraIntrinsics:

@@ -4,7 +4,7 @@ Pure numpy: no simulator, no files. See :mod:`palletrack.kinematics.se3` for the
 transform convention and :mod:`palletrack.kinematics.truck` for the chain.
 """
 
-from . import se3
+from . import distortion, se3
 from .box import OrientedBox
 from .camera import CameraIntrinsics
 from .relative import PalletFork, pallet_relative_to_fork
@@ -23,6 +23,7 @@ from .truck import (
 
 __all__ = [
     "se3",
+    "distortion",
     "OrientedBox",
     "CameraIntrinsics",
     "PalletFork",

@@ -2,9 +2,10 @@
 
 The depth track (``b16g``, 640x576 NFOV unbinned, uint16 mm) is decoded with PyAV; the
 factory calibration is the file's ``calibration.json`` attachment. The depth camera's lens
-is Brown–Conrady in OpenCV's rational form (k1..k6, p1, p2): :class:`K4aDepthCamera` builds a
-per-pixel table of undistorted rays (planar: z = 1) once by Newton's method in numpy, and a
-frame is then ``depth x table``.
+is Brown–Conrady in OpenCV's rational form (k1..k6, p1, p2;
+:mod:`palletrack.kinematics.distortion`): :class:`K4aDepthCamera` builds a per-pixel table
+of undistorted rays (planar: z = 1) once by Newton's method in numpy, and a frame is then
+``depth x table``.
 
 Calibration facts (``ModelParameters``: cx, cy, fx, fy, k1..k6, codx, cody, **p2, p1**,
 normalised to the 1024x1024 sensor, (0, 0) at the top-left pixel's corner; for NFOV
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..kinematics import distortion
 from .noise import fit_linear_sigma, model_sigma, patch_noise, ray_noise
 
 __all__ = ["KinectError", "K4aDepthCamera", "DepthFrame", "read_mkv", "patch_noise", "replay_mkv"]
@@ -66,47 +68,32 @@ class K4aDepthCamera:
                    cy=cyn * 1024 - _NFOV_OFFSET[1] - 0.5, k=(k1, k2, k3, k4, k5, k6), p1=p1, p2=p2, metric_radius=radius)
 
     @property
+    def coefficients(self) -> tuple[float, ...]:
+        """The distortion in OpenCV's order (k1, k2, p1, p2, k3, k4, k5, k6), as
+        :mod:`palletrack.kinematics.distortion` takes it."""
+        k1, k2, k3, k4, k5, k6 = self.k
+        return (k1, k2, self.p1, self.p2, k3, k4, k5, k6)
+
+    @property
     def opencv_dist(self) -> np.ndarray:
         """OpenCV's rational-model vector [k1, k2, p1, p2, k3, k4, k5, k6]."""
-        k1, k2, k3, k4, k5, k6 = self.k
-        return np.array([k1, k2, self.p1, self.p2, k3, k4, k5, k6])
+        return np.array(self.coefficients)
 
     def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Undistorted normalised coordinates to pixel coordinates (u, v)."""
-        xd, yd, *_ = self._forward(x, y)
+        xd, yd = distortion.distort(x, y, self.coefficients)
         return self.fx * xd + self.cx, self.fy * yd + self.cy
 
-    def _forward(self, x, y):
-        k1, k2, k3, k4, k5, k6 = self.k
-        p1, p2 = self.p1, self.p2
-        r2 = x * x + y * y
-        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        R = a / b
-        dR = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)  # dR/dr2
-        xd = x * R + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * R + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        jxx = R + 2 * x * x * dR + 2 * p1 * y + 6 * p2 * x
-        jxy = 2 * x * y * dR + 2 * p1 * x + 2 * p2 * y
-        jyy = R + 2 * y * y * dR + 6 * p1 * y + 2 * p2 * x
-        return xd, yd, jxx, jxy, jyy
-
     def ray_table(self, iterations: int = 30) -> np.ndarray:
-        """(H, W, 3) undistorted rays with z = 1 through every pixel centre; NaN where the
-        inverse does not converge or the ray lies beyond ``metric_radius``."""
+        """(H, W, 3) undistorted rays with z = 1 through every pixel centre (the distortion
+        inverted by Newton's method); NaN where the inverse does not converge or the ray
+        lies beyond ``metric_radius``."""
         u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
         xd_t = (u - self.cx) / self.fx
         yd_t = (v - self.cy) / self.fy
-        x, y = xd_t.copy(), yd_t.copy()
+        x, y, ex, ey = distortion.undistort_newton(xd_t, yd_t, self.coefficients, iterations)
         with np.errstate(all="ignore"):
-            for _ in range(iterations):
-                xd, yd, jxx, jxy, jyy = self._forward(x, y)
-                ex, ey = xd - xd_t, yd - yd_t
-                det = jxx * jyy - jxy * jxy
-                x -= (jyy * ex - jxy * ey) / det
-                y -= (jxx * ey - jxy * ex) / det
-            xd, yd, *_ = self._forward(x, y)
-            resid_px = np.hypot((xd - xd_t) * self.fx, (yd - yd_t) * self.fy)
+            resid_px = np.hypot(ex * self.fx, ey * self.fy)
             ok = (resid_px < 1e-6) & (np.hypot(x, y) <= self.metric_radius)
         rays = np.stack([x, y, np.ones_like(x)], axis=-1)
         rays[~ok] = np.nan
