@@ -25,18 +25,18 @@ FAULT_FREE_MM = [2.02, 0.83, -4.91, 0.18, 0.05, -1.41, -0.09, -1.56, 0.31, -1.49
 
 def monitor() -> WithdrawalMonitor:
     state = ForkState(reach=0.1, fork_height=0.3, tilt=0.0, limit_switch=False, odometry=0.0, stamp=0.0)
-    return WithdrawalMonitor(PARAMS, 1.0, 0.0, state, (np.eye(4), 0.0), anchor_reach=0.0)
+    return WithdrawalMonitor(PARAMS, 1.0, 0.0, state, (np.eye(4), 0.0))
 
 
-def feed(series_m, travel_m=None, reach_m=None):
+def feed(series_m, travel_m=None, reach_offset_m=None):
     """Reasons (None or the halt) for estimates offset along x by ``series_m`` from their
-    prior, the prior ``travel_m`` back from the anchor, the frame's reach reading ``reach_m``."""
+    prior, the prior ``travel_m`` back from the anchor, passed ``reach_offset_m``."""
     m, out = monitor(), []
     n = len(series_m)
     travel = np.zeros(n) if travel_m is None else travel_m
-    for dx, w, r in zip(series_m, travel, [None] * n if reach_m is None else reach_m):
+    for dx, w, r in zip(series_m, travel, np.zeros(n) if reach_offset_m is None else reach_offset_m):
         prior = se3.translation(w, 0.0, 0.0)
-        est = TrackingEstimate(valid=True, T_o_pallet=se3.translation(w + dx + (r or 0.0), 0.0, 0.0))
+        est = TrackingEstimate(valid=True, T_o_pallet=se3.translation(w + dx, 0.0, 0.0))
         out.append(m.check_estimate(est, prior, r))
     return out
 
@@ -60,13 +60,25 @@ def test_two_estimates_just_past_the_threshold_with_a_good_third_do_not_halt():
 
 
 def test_the_reach_readings_noise_is_taken_out():
-    """A frame whose reach reads 3 mm more than the anchor's puts the pallet 3 mm further
-    in o; relative to the carriage it has not moved. Without the reading, it would halt."""
+    """Frames whose reach reads 1.5 x the threshold less than the smoothed reading put the
+    pallet that much closer in o; the controller's reach offset takes it out."""
     d = PARAMS.withdraw_drag_halt
     series = [-1.5 * d] * 5
-    reach = [-1.5 * d] * 5  # the reading low by as much as the pallet seems closer
     assert feed(series)[-1] is not None
-    assert feed([0.0] * 5, reach_m=reach) == [None] * 5
+    assert feed(series, reach_offset_m=[1.5 * d] * 5) == [None] * 5
+
+
+def test_the_reach_readings_are_averaged_around_a_stamp_their_motion_kept():
+    from palletrack.control.history import StateHistory
+
+    h = StateHistory(span_s=2.0)
+    rng = np.random.default_rng(0)
+    for k in range(100):  # 50 Hz; the carriage moves 6 mm forward between 1.0 and 1.2 s
+        true = 0.1 + 0.006 * min(max((k / 50 - 1.0) / 0.2, 0.0), 1.0)
+        h.add(ForkState(reach=true + rng.normal(0.0, 0.002), fork_height=0.3, tilt=0.0, limit_switch=False, stamp=k / 50))
+    assert h.mean_reach(0.5, 0.06) == pytest.approx(0.1, abs=0.0015)  # 7 readings: noise / 2.6
+    assert h.mean_reach(1.6, 0.06) == pytest.approx(0.106, abs=0.0015)  # the motion kept
+    assert h.mean_reach(5.0, 0.06) is None
 
 
 def test_odometry_drift_within_its_allowance_does_not_halt_a_faster_creep_does():

@@ -277,22 +277,18 @@ class UnloadController(InputIntake, ResultHandling):
 
     def _start_withdrawal(self, info: StepInfo, now: float, s: ForkState) -> None:
         m = self.mem
-        anchor, anchor_reach = None, None
+        anchor = None
         if self.needs_tracking and m.aligned_poses:
             # the resting pallet as the aligned estimates saw it (the fork standing still):
-            # their mean position halves the anchor's noise for the drag check. Each is
-            # taken relative to the reach carriage (its reach reading out; the reach does not
-            # move while unloading) and expressed at the last one's reading
-            _, odo_last, reach_last = m.aligned_poses[-1]
+            # their mean position halves the anchor's noise for the drag check (each with
+            # its reach reading's noise taken out, results.py)
             T = np.array(m.aligned_poses[-1][0], dtype=float)
-            pos = np.array([P[:3, 3] + np.array([-(o - odo_last) - (r - reach_last), 0.0, 0.0]) for P, o, r in m.aligned_poses])
+            pos = np.array([P[:3, 3] + np.array([-(o - m.aligned_poses[-1][1]), 0.0, 0.0]) for P, o in m.aligned_poses])
             T[:3, 3] = pos.mean(axis=0)
-            anchor = (T, odo_last)
-            anchor_reach = reach_last
+            anchor = (T, m.aligned_poses[-1][1])
         elif self.needs_tracking and m.estimate is not None and m.estimate_state is not None:
             anchor = (np.asarray(m.estimate.T_o_pallet, dtype=float), m.estimate_state.odometry)
-            anchor_reach = m.estimate_state.reach
-        m.withdrawal = WithdrawalMonitor(self.params, self.insertion, now, s, anchor, anchor_reach)
+        m.withdrawal = WithdrawalMonitor(self.params, self.insertion, now, s, anchor)
         m.tilt_reference = s.tilt
         m.invalid_frames = 0
         self._set_phase(info, Phase.WITHDRAWING, now)

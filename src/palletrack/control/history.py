@@ -67,6 +67,16 @@ class StateHistory:
             self._states.popleft()
             self._stamps.popleft()
 
+    def mean_reach(self, t: float, half_window: float) -> float | None:
+        """The mean of the reach readings stamped within ``half_window`` of ``t`` (None with
+        fewer than two): a reading's noise averaged out, the carriage's real motion kept
+        (it moves smoothly; a few mm when the truck starts to reverse)."""
+        lo = bisect.bisect_left(self._stamps, t - half_window)
+        hi = bisect.bisect_right(self._stamps, t + half_window)
+        if hi - lo < 2:
+            return None
+        return sum(self._states[k].reach for k in range(lo, hi)) / (hi - lo)
+
     def at(self, t: float) -> ForkState | None:
         """The fork state at ``t`` (controller clock), or None if the history cannot say."""
         n = len(self._states)

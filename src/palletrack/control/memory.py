@@ -54,7 +54,7 @@ class Memory:
     release_height: float | None = None
     align_since: float | None = None
     aligned: list[float] = field(default_factory=list)  # fork heights of consecutive aligned frames
-    aligned_poses: list[tuple[np.ndarray, float, float]] = field(default_factory=list)  # their (T_o_pallet, odometry, reach)
+    aligned_poses: list[tuple[np.ndarray, float]] = field(default_factory=list)  # their (T_o_pallet, odometry), reach noise out
     stall_ref: tuple[float, float] | None = None  # (t, height) when the stall window began
     witness_since: float | None = None
     withdrawal: WithdrawalMonitor | None = None

@@ -25,7 +25,11 @@ from .intake import ACTIVE
 from .memory import StepInfo
 from .tracking_runner import TrackingResult
 
-__all__ = ["ResultHandling"]
+__all__ = ["ResultHandling", "REACH_WINDOW"]
+
+#: Half-width of the window of reach readings averaged around a frame's stamp (s): 7 readings
+#: at 50 Hz; states after the frame are in by the time its estimate comes back.
+REACH_WINDOW = 0.06
 
 
 class ResultHandling:
@@ -74,7 +78,8 @@ class ResultHandling:
                 m.rate_hz = hz if m.rate_hz == 0.0 else 0.7 * m.rate_hz + 0.3 * hz
             m.rate_stamp = r.frame_stamp
         if withdrawing_job:
-            reason = m.withdrawal.check_estimate(est, job.prior_T_o_pallet, job.state.reach) if self.needs_tracking else None
+            reason = (m.withdrawal.check_estimate(est, job.prior_T_o_pallet, self._reach_offset(r.frame_stamp, job.state))
+                      if self.needs_tracking else None)
             if reason:
                 return self._halt(info, f"withdrawal: {reason}")
             m.withdraw_ok_stamp = max(m.withdraw_ok_stamp, r.frame_stamp)
@@ -113,11 +118,23 @@ class ResultHandling:
                 m.aligned.clear()
                 m.aligned_poses.clear()
             m.aligned.append(s.fork_height)
-            m.aligned_poses.append((est.T_o_pallet, s.odometry, s.reach))
+            T = np.array(est.T_o_pallet, dtype=float)
+            T[0, 3] += self._reach_offset(r.frame_stamp, s)
+            m.aligned_poses.append((T, s.odometry))
         else:
             m.aligned.clear()
             m.aligned_poses.clear()
         return None
+
+    def _reach_offset(self, stamp: float, state) -> float:
+        """How much to add to an estimate's x in o for its frame's reach reading's noise:
+        the mean of the readings within ``REACH_WINDOW`` of the frame minus the reading the
+        estimate was made with (0 when the history cannot say). The camera rides the reach
+        carriage, so the reading's noise (1.9 mm in sweep runs 54 and 203) goes straight
+        into the estimate's x; the carriage's real motion (+5.8 mm when the truck starts to
+        reverse, sweep run 8 at 23702d1) is kept."""
+        mean = self.history.mean_reach(stamp, REACH_WINDOW)
+        return 0.0 if mean is None else mean - state.reach
 
     def _fresh_estimate(self, now: float) -> TrackingEstimate | None:
         m = self.mem

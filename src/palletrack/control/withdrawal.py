@@ -63,19 +63,15 @@ class WithdrawalMonitor:
         t0: float,
         state0: ForkState,
         anchor: tuple[np.ndarray, float] | None,
-        anchor_reach: float | None = None,
     ):
         """``anchor``: (estimated T_o_pallet, odometry at that estimate's frame), or None
-        when there is no tracker (the baseline): then only the truck state is watched;
-        ``anchor_reach``: the reach reading the anchor was computed with (see
-        :meth:`check_estimate`)."""
+        when there is no tracker (the baseline): then only the truck state is watched."""
         p = self.params = params
         self.t0 = t0
         self.odo0 = state0.odometry
         self.h0 = state0.fork_height
         self.tilt0 = state0.tilt
         self.anchor = anchor
-        self.anchor_reach = anchor_reach
         self.done_distance = insertion * math.cos(self.tilt0) + p.clear_margin
         self.distance_bound = self.done_distance + p.withdraw_distance_tolerance
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
@@ -143,17 +139,13 @@ class WithdrawalMonitor:
         travel = abs(float(prior_T_o_pallet[0, 3] - self.anchor[0][0, 3]))
         return self.params.withdraw_odometry_drift * travel
 
-    def check_estimate(self, est: TrackingEstimate, prior_T_o_pallet: np.ndarray, reach: float | None = None) -> str | None:
+    def check_estimate(self, est: TrackingEstimate, prior_T_o_pallet: np.ndarray, reach_offset: float = 0.0) -> str | None:
         """A reason to halt from an estimate made around ``prior_T_o_pallet``, or None.
-        ``reach``: the reach reading of the estimate's frame. The camera rides on the reach
-        carriage, so an estimate in o carries that reading's noise (1.9 mm in sweep run 54,
-        as much as the depth noise); the reach does not move while unloading, so the offset
-        is taken relative to the carriage: the reading's difference from the anchor's is
-        taken out."""
+        ``reach_offset`` (m) is added to the estimate's x: the camera rides the reach
+        carriage, so an estimate in o carries its frame's reach reading's noise; the
+        controller passes the smoothed reading minus that reading (``results.py``)."""
         p = self.params
-        dx = float(est.T_o_pallet[0, 3] - prior_T_o_pallet[0, 3])
-        if reach is not None and self.anchor_reach is not None:
-            dx -= reach - self.anchor_reach
+        dx = float(est.T_o_pallet[0, 3] + reach_offset - prior_T_o_pallet[0, 3])
         drift = self.allowance(prior_T_o_pallet)
         closer, further = p.withdraw_drag_halt + drift, p.withdraw_odometry_disagreement + drift
         self._offsets.append(dx)
