@@ -12,7 +12,8 @@ process, paced to the clock. Two phases against the same truck:
 
 Judged from the truck-sim's own ``results.json``: its exit status, its rejection counters (by
 reason) against the packets sent, the commands it accepted against those the controller sent,
-its socket's kernel drops (``/proc/net/udp``), and the simulator's ground truth over the whole
+its socket's kernel drops (``/proc/net/udp``: packets that never reached it, at most 5 %;
+every packet that did must be rejected), and the simulator's ground truth over the whole
 episode: the fork's height and tilt and the chassis' position must not have changed
 (every bad packet asks for motion).
 
@@ -141,10 +142,14 @@ def fuzz_truck_sim(n: int, rng: random.Random, rate: float, out: Path) -> dict:
     ts = rec["truck_sim"]
     rejected = sum(ts["rejected"].values())
     moved = {k: ts["truth_range"][k] for k in STILL}
+    # On a loaded machine the truck can fall behind and the kernel drop packets from its
+    # socket's buffer (58 of 6000 with a sweep and the test suite running, load 4.9): those
+    # never reached it. Every packet that did must be rejected, and few may be dropped.
+    delivered = n - (drops or 0)
     checks = {
         "no_crash": code == 0,
-        "no_kernel_drops": drops == 0,
-        "every_bad_packet_rejected": rejected == n,
+        "few_kernel_drops": drops is not None and drops <= 0.05 * n,
+        "every_bad_packet_rejected": rejected == delivered,
         "accepted_exactly_the_controllers_commands": ts["commands_accepted"] == ctrl.sent,
         "no_command_taken_before_the_controller": ts["first_command_at_s"] >= ctrl.first_sent_at > alone_end,
         "never_moved": all(moved[k] <= STILL[k] for k in STILL),
