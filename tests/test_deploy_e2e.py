@@ -94,6 +94,11 @@ def test_sigkill_mid_descent_trips_the_truck_watchdog(launch):
     pair = launch("paper-sim-1")
     pair.run.wait_for(r"\blowering\b", 120)
     time.sleep(1.5)
+    if pair.run.p.poll() is not None and "halted: no usable camera frame" in pair.logs():
+        # a machine too loaded for real time: the renderer fell behind, frames came late and
+        # `run` stopped safely on its own before the kill (seen with a 2-worker sweep alongside:
+        # "camera frame 0.643 s old"); the premise of this test, a live run, is not there
+        pytest.skip("too loaded for real time: run halted on stale camera frames before the kill")
     assert pair.run.p.poll() is None, pair.logs()  # still lowering
     t_kill = time.monotonic()  # CLOCK_MONOTONIC: the truck-sim's clock at rate factor 1
     pair.run.p.send_signal(signal.SIGKILL)
