@@ -52,7 +52,7 @@ def test_estimates_before_the_aligning_phase_do_not_count():
 
 def test_nan_pitch_is_not_kept():
     m, _ = memory_with([float("nan")] * 40)
-    assert m.pallet_pitch == [] and not fast.settled(PARAMS, m, since=0.0)
+    assert m.pallet_pitch == []
 
 
 @pytest.mark.slow

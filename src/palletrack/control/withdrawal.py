@@ -77,8 +77,8 @@ class WithdrawalMonitor:
         self.time_bound = p.withdraw_time_factor * self.distance_bound / p.withdraw_speed + 2.0
         self._progress_ref = (t0, 0.0)
         self._speed: deque[tuple[float, float, float]] = deque()  # (t, withdrawn, commanded speed)
-        self._sides: deque[int] = deque(maxlen=VOTES[1])  # -1 closer, +1 further, 0 within, per estimate
-        self._offsets: deque[float] = deque(maxlen=VOTES[1])  # their x offsets from the prior (m)
+        # per recent estimate: its x offset from the prior (m) and its side (-1 closer, +1 further, 0 within)
+        self._recent: deque[tuple[float, int]] = deque(maxlen=VOTES[1])
 
     def withdrawn(self, s: ForkState) -> float:
         """Odometry travel backwards since the start (m)."""
@@ -148,15 +148,15 @@ class WithdrawalMonitor:
         dx = float(est.T_o_pallet[0, 3] + reach_offset - prior_T_o_pallet[0, 3])
         drift = self.allowance(prior_T_o_pallet)
         closer, further = p.withdraw_drag_halt + drift, p.withdraw_odometry_disagreement + drift
-        self._offsets.append(dx)
-        self._sides.append(-1 if dx < -closer else (1 if dx > further else 0))
-        recent = [o for o, side in zip(self._offsets, self._sides) if side != 1]
-        if self._sides.count(-1) >= VOTES[0] and sum(recent) / len(recent) < -closer:
+        side = -1 if dx < -closer else (1 if dx > further else 0)
+        self._recent.append((dx, side))
+        near = [o for o, sd in self._recent if sd != 1]  # a "further" outlier does not pull the mean
+        if sum(sd == -1 for _, sd in self._recent) >= VOTES[0] and sum(near) / len(near) < -closer:
             return (
                 f"the pallet is {1000 * -dx:.1f} mm closer to the truck than odometry puts it (limit "
                 f"{1000 * closer:.1f} mm): it follows the fork (drag starting) or odometry over-reports"
             )
-        if self._sides[-1] == 1:
+        if side == 1:
             return (
                 f"the pallet is {1000 * dx:.1f} mm further from the truck than odometry puts it (limit "
                 f"{1000 * further:.1f} mm): the truck moved more than odometry says (odometry frozen or slipping)"
