@@ -101,6 +101,8 @@ def test_tall_loads_over_the_lift_range_no_valid_estimate_off_by_more_than_a_qua
         results = _run(rig, frames, clouds, names)
         errors = _errors(results)
         assert all(err < 0.25 for err, _ in errors), (names, errors)
+        # the load rides the pallet rigidly here: the load check never fails
+        assert not any("load: " in (e.reason or "") for e, _ in results), [e.reason for e, _ in results]
         if len(names) == 2:  # with the second sensor: valid and within the tracker's tolerances
             assert len(errors) == len(results), [e.reason for e, _ in results if not e.valid]
             worst = np.max(errors, axis=0)

@@ -175,6 +175,14 @@ class TrackerConfig(ConfigModel):
     integrity_checks: bool = True
     integrity_max_rmse_ratio: float = Field(default=2.5, gt=1.0)
     integrity_max_part_deg: float = Field(default=0.5, gt=0.0)
+    # the load check (tracking.pallet_layer; MultiSensorTracker): the pallet's own surfaces
+    # fitted apart from the load, where they pin its pitch to load_check_max_pitch_std_deg;
+    # a fit of pallet and load pitched more than load_check_min_shift_deg off it: the load
+    # moved on the pallet, and the estimate is invalid
+    load_check: bool = True
+    load_check_points: int = Field(default=3000, ge=300)
+    load_check_max_pitch_std_deg: float = Field(default=0.02, gt=0.0)
+    load_check_min_shift_deg: float = Field(default=0.4, gt=0.0)
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":

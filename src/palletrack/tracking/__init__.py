@@ -45,6 +45,7 @@ from .steps import (
 )
 from .tracker import CropSettings, Gates, PalletTracker, TooFewPoints, TrackerNotStarted
 from .multi import MultiSensorTracker, SensorFrame
+from .pallet_layer import PalletLayerParams
 
 __all__ = [
     "TrackingEstimate",
@@ -59,6 +60,8 @@ __all__ = [
     "LoadExtent",
     "Integrity",
     "IntegrityParams",
+    "PalletLayerParams",
+    "pallet_layer_params",
     "Gates",
     "make_tracker",
     "tracker_kwargs",
@@ -141,4 +144,15 @@ def make_multi_tracker(cfg) -> MultiSensorTracker:
     camera alone), the first being the reference sensor."""
     from ..kinematics import make_kinematics, make_sensors
 
-    return MultiSensorTracker(make_kinematics(cfg), make_sensors(cfg), **tracker_kwargs(cfg))
+    return MultiSensorTracker(make_kinematics(cfg), make_sensors(cfg), pallet_layer=pallet_layer_params(cfg), **tracker_kwargs(cfg))
+
+
+def pallet_layer_params(cfg) -> PalletLayerParams:
+    """The load check's settings (``tracker.load_check*``; :mod:`.pallet_layer`)."""
+    t = cfg.tracker
+    return PalletLayerParams(
+        enabled=t.load_check,
+        num_points=t.load_check_points,
+        max_pitch_std=math.radians(t.load_check_max_pitch_std_deg),
+        min_disagreement=math.radians(t.load_check_min_shift_deg),
+    )

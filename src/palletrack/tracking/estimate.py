@@ -47,6 +47,10 @@ class TrackingEstimate:
     - ``sensors``: the sensors whose frames went into the estimate (empty: the single-camera
       tracker); ``missing``: which configured sensors sent no frame (None: none missing;
       :class:`~palletrack.tracking.multi.MultiSensorTracker`).
+    - ``load_shift``: the pitch of the pallet-and-load fit relative to the pallet's own
+      surfaces (rad; positive as ``relative_tilt``), where a fit of those could measure it
+      (NaN elsewhere; :mod:`~palletrack.tracking.pallet_layer`): how far the load has
+      leaned on its pallet since ``start``.
     """
 
     valid: bool
@@ -68,6 +72,7 @@ class TrackingEstimate:
     integrity: Integrity = field(default_factory=Integrity.not_checked)
     sensors: tuple[str, ...] = ()
     missing: str | None = None
+    load_shift: float = float("nan")
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

@@ -16,7 +16,11 @@ at that stamp (:class:`SensorFrame`):
   and the odometry, the pallet fixed in the world;
 - one registration of all points onto one reference (the union of every sensor's start
   crop), one set of gates and integrity checks (the residual check's baseline is the
-  present sensors' own start-frame RMSEs, weighted by their points), one estimate.
+  present sensors' own start-frame RMSEs, weighted by their points), one estimate;
+- when the sensors see enough of the pallet's own surfaces to pin its pitch (a camera on
+  the chassis at its front, at low lifts), a second fit of those alone
+  (:mod:`.pallet_layer`): the ``"load"`` check; a load that leaned on the pallet by more
+  than its limit makes the estimate invalid, and so are later ones that it cannot check.
 
 A sensor that sends no frame is named in ``TrackingEstimate.missing``; tracking goes on
 with the others. ``start`` / ``update`` (one cloud of the reference sensor) still work.
@@ -26,20 +30,36 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
 
 from ..kinematics import ForkState, Sensor, TruckKinematics, se3
-from .crop import LoadExtent, measure_load_extent, seen_at_start, tracking_box
+from .crop import measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
+from .pallet_layer import LayerFit, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
 from .placement import Placement, measure_placement, nominal_placement
-from .observability import DOF_NAMES
 from .reference import build_reference
-from .sampling import crop, downsample, sample_crop_with_share
+from .registration import register
+from .sampling import downsample
+from .sensor_input import (
+    SensorFrame,
+    SensorKinematics,
+    _Bundle,
+    _crop,
+    _highest,
+    _imprecise,
+    _Input,
+    _latest,
+    _numbers,
+    _sample,
+    _to_C,
+    _with_check,
+    seen_in_image,
+)
 from .tracker import PalletTracker, TooFewPoints
 
 __all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_image"]
@@ -53,51 +73,6 @@ _RECROP_DISTANCE = 0.005
 _MIN_BASELINE_POINTS = 50
 
 
-@dataclass(frozen=True)
-class SensorFrame:
-    """One sensor's cloud (organized (H, W, 3) for a depth camera of its image size, or
-    (N, 3)) in its own frame S, the truck state at its stamp and the stamp (s)."""
-
-    sensor: str
-    points: np.ndarray
-    state: ForkState
-    stamp: float = float("nan")
-
-    @classmethod
-    def of(cls, frame, state: ForkState) -> "SensorFrame":
-        """From a :class:`~palletrack.tracking.Frame` and the truck state at its stamp."""
-        return cls(frame.sensor, frame.points_C, state, frame.stamp)
-
-
-class SensorKinematics(TruckKinematics):
-    """The truck's kinematics with "the camera" (``T_o_rgbd``, ``T_C_fork``, ...) being
-    ``sensor``, on whatever link it is mounted."""
-
-    def __init__(self, kinematics: TruckKinematics, sensor: Sensor):
-        super().__init__(kinematics.geometry, kinematics.pallet)
-        self.sensor = sensor
-
-    def T_o_rgbd(self, state: ForkState) -> np.ndarray:
-        return self.sensor.T_o_S(self, state)
-
-    T_o_C = T_o_rgbd
-
-
-@dataclass(frozen=True)
-class _Input:
-    """One frame of an update and its chain: ``T_C_S`` (into the common frame C at the
-    estimate's state) and ``T_S_fork`` (the tines, at the frame's own state)."""
-
-    sensor: Sensor
-    frame: SensorFrame
-    T_C_S: np.ndarray
-    T_S_fork: np.ndarray
-
-
-class _Bundle(tuple):
-    """The frames of one update (what :meth:`MultiSensorTracker._measure` crops)."""
-
-
 class MultiSensorTracker(PalletTracker):
     """ICP pallet tracker on the frames of several sensors (module docstring).
 
@@ -107,7 +82,8 @@ class MultiSensorTracker(PalletTracker):
     ``num_measured_points`` per frame. A fit whose own precision (information scaled by
     its residual variance) puts the pitch's std above ``max_pitch_std`` (rad; 0.05 deg:
     5 sigma = 0.25 deg) or the height's above ``max_z_std`` (m) is invalid ("too
-    imprecise"). The other arguments are :class:`PalletTracker`'s.
+    imprecise"). ``pallet_layer``: the pallet-layer fit's settings (:mod:`.pallet_layer`).
+    The other arguments are :class:`PalletTracker`'s.
     """
 
     def __init__(
@@ -117,11 +93,13 @@ class MultiSensorTracker(PalletTracker):
         *,
         max_pitch_std: float = math.radians(0.05),
         max_z_std: float = 0.0006,
+        pallet_layer: PalletLayerParams = PalletLayerParams(),
         **kwargs,
     ):
         if not (max_pitch_std > 0 and max_z_std > 0):
             raise ValueError("MultiSensorTracker: max_pitch_std and max_z_std must be > 0")
         self.max_pitch_std, self.max_z_std = max_pitch_std, max_z_std
+        self.pallet_layer_params = pallet_layer
         sensors = tuple(sensors)
         if not sensors:
             raise ValueError("MultiSensorTracker: at least one sensor")
@@ -140,6 +118,16 @@ class MultiSensorTracker(PalletTracker):
         self._T_S0_P: dict[str, np.ndarray] = {}  # each sensor's view of the pallet at start
         self._fractions: dict[str, float] = {}
         self._depth0: dict[str, np.ndarray] = {}  # each camera's start depth image (visibility)
+        self._layer: PalletLayer | None = None
+        self._layer_fractions: dict[str, float] = {}
+        self._layer_keep = 0.5  # share of the layer's sampled points outside the load's footprint, learnt
+        self._load_moved: str | None = None  # once the load was seen to move: what was seen
+
+    @property
+    def pallet_layer(self) -> PalletLayer | None:
+        """The pallet's own surfaces kept at ``start`` (None before, or when switched off);
+        its ``reason`` says why it cannot judge when its ``reference`` is None."""
+        return self._layer
 
     @property
     def baselines(self) -> dict[str, Baseline]:
@@ -214,10 +202,29 @@ class MultiSensorTracker(PalletTracker):
         for i in inputs:  # what each camera saw at start: later points of material it did not see are dropped
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
+        if self.pallet_layer_params.enabled:
+            self._layer = self._start_layer(inputs, ref, T_C0_fork)
         self._state0 = state0
         self._placement = placement
         self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_fork(state0) @ placement.T_fork_pallet)
         return placement
+
+    def _start_layer(self, inputs: list[_Input], ref, T_C0_fork: np.ndarray) -> PalletLayer:
+        """The pallet layer from every start frame (all their points in the layer's box, off
+        the tines and the load's footprint, ``num_points`` per sensor)."""
+        p, c = self.pallet_layer_params, self.crop_settings
+        footprint = LoadFootprint.of(ref.points_P, p.top, p.cell, p.load_clearance)
+        below = c.below_top if p.below_top is None else p.below_top
+        box_fork = self.kinematics.pallet_box_fork(p.top, below, c.margin)
+        T_P_C0 = se3.invert(ref.T_C0_P)
+        parts = []
+        for i in inputs:
+            pts = _to_C(self._off_tines(_crop(i, box_fork.expressed_in(i.T_S_fork, "S", check=False)), i.T_S_fork), i.T_C_S)
+            pts = pts[footprint.clear(se3.transform_points(T_P_C0, pts))] if pts.shape[0] else pts
+            parts.append(downsample(pts, p.num_points, self._rng))
+        b = [x for x in self._baselines.values() if math.isfinite(x.rmse)]
+        sigma = float(np.median([x.rmse for x in b])) if b else 0.0015
+        return build_layer(np.concatenate(parts), ref.T_C0_P, T_C0_fork, footprint, sigma, self.registration, p, below)
 
     def _measure_placement(self, frames: Sequence[SensorFrame]) -> Placement:
         """The pallet's placement on the fork from the reference sensor's start image (the
@@ -262,9 +269,48 @@ class MultiSensorTracker(PalletTracker):
         why = _imprecise(estimate, self.registration.free_indices, self.max_pitch_std, self.max_z_std)
         if why is None:
             return estimate
-        numbers = {k: getattr(estimate, k) for k in ("T_C_correction", "fitness", "inlier_rmse", "iterations", "converged",
-                                                       "num_measured", "num_reference", "information", "integrity")}
-        return TrackingEstimate.invalid(f"too imprecise: {why}", **numbers)
+        return TrackingEstimate.invalid(f"too imprecise: {why}", integrity=estimate.integrity, **_numbers(estimate))
+
+    def _attempt(self, source, state, T_C_fork, T_C_P_pred, T_C_P_guess) -> TrackingEstimate:
+        estimate = super()._attempt(source, state, T_C_fork, T_C_P_pred, T_C_P_guess)
+        layer, p = self._layer, self.pallet_layer_params
+        reg = self._last_registration  # the joint fit
+        if layer is None or not isinstance(source, _Bundle) or reg is None:
+            return estimate
+        failed = {c.name for c in estimate.integrity.checks if c.failed}
+        if not (estimate.valid or (estimate.reason or "").startswith("integrity check failed") and failed <= {"parts"}):
+            return estimate  # no fit to judge (or one already off the surfaces)
+        if layer.reference is None:
+            return _with_check(estimate, load_check(None, p, layer.reason))
+        measured = self._measure_layer(source, reg.T_C_P)
+        fit = None
+        if measured.shape[0] >= p.min_points:
+            fit = LayerFit.of(register(layer.reference, measured, reg.T_C_P, self.registration, T_C_P_pred), reg.T_C_P,
+                              self.registration.free_indices, p, self.gates.min_fitness)
+        usable = fit is not None and fit.usable
+        why = fit.note if fit is not None else f"only {measured.shape[0]} points of the pallet's own surfaces in this frame"
+        check = load_check(fit, p, None if fit is not None else why)
+        if check.failed:
+            self._load_moved = check.note
+        estimate = replace(_with_check(estimate, check), load_shift=fit.load_shift if usable else float("nan"))
+        if self._load_moved is not None and estimate.valid and not usable:
+            # the load was seen to move on the pallet, and now nothing can tell them apart
+            return TrackingEstimate.invalid(f"the load moved on the pallet ({self._load_moved}); now {why}",
+                                            integrity=estimate.integrity, **_numbers(estimate))
+        return estimate
+
+    def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
+        """The frames' points of the pallet layer around the joint fit, off the load's footprint."""
+        p, layer = self.pallet_layer_params, self._layer
+        want = int(math.ceil(p.num_points / max(self._layer_keep, 0.05)))
+        crops = self._crops(source, T_C_P, layer.box_P, self._layer_fractions, want)
+        out = []
+        for _, pts in crops:
+            kept = layer.keep(pts, T_C_P)
+            if pts.shape[0]:
+                self._layer_keep = kept.shape[0] / pts.shape[0]
+            out.append(downsample(kept, p.num_points, self._rng))
+        return np.concatenate(out) if out else np.empty((0, 3))
 
     def _recrop_distance(self) -> float:
         # the visibility and start-tines filters are placed at the guess: crop again around
@@ -302,15 +348,32 @@ class MultiSensorTracker(PalletTracker):
     def _measure(self, source, T_C_P_guess: np.ndarray, T_C_fork: np.ndarray) -> np.ndarray:
         if not isinstance(source, _Bundle):
             return super()._measure(source, T_C_P_guess, T_C_fork)
-        parts, weighted, n_total = [], 0.0, 0
+        crops = self._crops(source, T_C_P_guess, self._track_box_P, self._fractions, self.num_measured_points)
+        weighted, n_total = 0.0, 0
+        for name, pts in crops:
+            b = self._baselines.get(name)
+            if b is not None and math.isfinite(b.rmse):
+                weighted += pts.shape[0] * b.rmse**2
+                n_total += pts.shape[0]
+        if self._baselines:  # the residual check's yardstick: these sensors' own start fits
+            rmse = math.sqrt(weighted / n_total) if n_total else float("nan")
+            self._baseline = Baseline(rmse=rmse, fitness=float("nan"), num_points=n_total)
+        parts = [pts for _, pts in crops]
+        return np.concatenate(parts) if parts else np.empty((0, 3))
+
+    def _crops(self, source: "_Bundle", T_C_P_guess: np.ndarray, box_P, fractions: dict[str, float], n: int) -> list[tuple[str, np.ndarray]]:
+        """Each frame's points (into C) in ``box_P`` (pallet frame) at the guess: up to ``n``
+        per sensor (``fractions``: each sensor's learnt share of in-box pixels), only what
+        that sensor could have seen at start, off the tines now and where they were at start."""
+        out = []
         for i in source:
             name = i.sensor.name
             T_S_P = se3.invert(i.T_C_S) @ T_C_P_guess
-            oversample = float(np.clip(1.3 / max(self._fractions.get(name, 0.25), 1e-3), 1.5, 50.0))
-            box_S = self._track_box_P.expressed_in(T_S_P, "S", check=False)
-            pts, fraction = _sample(i, box_S, self.num_measured_points, self._rng, self.crop_settings.denoise, oversample)
+            oversample = float(np.clip(1.3 / max(fractions.get(name, 0.25), 1e-3), 1.5, 50.0))
+            box_S = box_P.expressed_in(T_S_P, "S", check=False)
+            pts, fraction = _sample(i, box_S, n, self._rng, self.crop_settings.denoise, oversample)
             if np.isfinite(fraction) and fraction > 0:
-                self._fractions[name] = fraction
+                fractions[name] = fraction
             if i.sensor.camera is not None:  # only material this camera could have seen at start
                 T_S0_S = self._T_S0_P[name] @ se3.invert(T_S_P)
                 pts = pts[seen_at_start(pts, T_S0_S, i.sensor.min_range + self.crop_settings.range_margin)]
@@ -321,92 +384,5 @@ class MultiSensorTracker(PalletTracker):
             # has no material there (the underside of the deck, seen from below once the
             # pallet rises off the tines)
             pts = self._off_tines(pts, T_S_P @ self._T_P_fork)
-            parts.append(_to_C(pts, i.T_C_S))
-            b = self._baselines.get(name)
-            if b is not None and math.isfinite(b.rmse):
-                weighted += pts.shape[0] * b.rmse**2
-                n_total += pts.shape[0]
-        if self._baselines:  # the residual check's yardstick: these sensors' own start fits
-            rmse = math.sqrt(weighted / n_total) if n_total else float("nan")
-            self._baseline = Baseline(rmse=rmse, fitness=float("nan"), num_points=n_total)
-        return np.concatenate(parts) if parts else np.empty((0, 3))
-
-
-def seen_in_image(points_S: np.ndarray, T_S0_S: np.ndarray, camera, depth0: np.ndarray, tolerance: float) -> np.ndarray:
-    """Mask of the (N, 3) points (moved into the start camera frame by ``T_S0_S``, through
-    the guessed pallet pose) that the start image could see: in view, and not more than
-    ``tolerance`` behind its depth at their pixel (hidden behind other material then), nor
-    in a pixel that returned nothing. One-sided: a point in front of the start depth
-    contradicts the guess, and it is kept so that the fit can correct the guess.
-    A depth camera low on the chassis sees new material as the pallet moves past it (into
-    the pockets, round the load's edges); the reference never had it, and it must not pull
-    the fit nor inflate the residual check."""
-    p = points_S @ T_S0_S[:3, :3].T + T_S0_S[:3, 3]
-    u, v, z = camera.project(p)
-    with np.errstate(invalid="ignore"):
-        ui, vi = np.round(u), np.round(v)
-        inside = (z > 0) & (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height)
-    keep = np.zeros(p.shape[0], dtype=bool)
-    idx = np.flatnonzero(inside)
-    d0 = depth0[vi[idx].astype(np.intp), ui[idx].astype(np.intp)]
-    with np.errstate(invalid="ignore"):
-        keep[idx] = z[idx] <= d0 + tolerance  # not behind what the start image saw there (NaN: nothing seen)
-    return keep
-
-
-def _imprecise(estimate: TrackingEstimate, free: np.ndarray, max_pitch_std: float, max_z_std: float) -> str | None:
-    """Why the fit's own precision cannot back it (None: it can): the standard deviation
-    of pitch or height, from the registration's information at the solution scaled by its
-    residual variance, above the limit. A sensor set that sees only vertical faces (a
-    chassis camera alone: height slides along them) or a sparse, noisy LiDAR alone fits
-    with a good fitness and a small residual, and is still no measurement of the pallet."""
-    free = list(free)
-    H = estimate.information[np.ix_(free, free)]
-    try:
-        cov = np.linalg.inv(H) * estimate.inlier_rmse**2
-    except np.linalg.LinAlgError:
-        return "degenerate information"
-    out = []
-    for name, limit, unit, scale in (("pitch", max_pitch_std, "deg", 180.0 / math.pi), ("z", max_z_std, "mm", 1000.0)):
-        k = DOF_NAMES.index(name)
-        if k not in free:
-            continue
-        std = math.sqrt(max(cov[free.index(k), free.index(k)], 0.0))
-        if not std <= limit:
-            out.append(f"{name} std {scale * std:.3g} {unit} > {scale * limit:.3g} {unit}")
-    return "; ".join(out) or None
-
-
-def _latest(frames: list[SensorFrame]) -> SensorFrame:
-    """The frame with the latest stamp (the first one when no stamp is known)."""
-    stamped = [f for f in frames if math.isfinite(f.stamp)]
-    return max(stamped, key=lambda f: f.stamp) if stamped else frames[0]
-
-
-def _highest(extents: list[LoadExtent]) -> LoadExtent:
-    """The highest load top any sensor measured (its ``top_seen`` and reason with it)."""
-    return max(extents, key=lambda e: (e.top, e.top_seen))
-
-
-def _to_C(points_S: np.ndarray, T_C_S: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(points_S @ T_C_S[:3, :3].T + T_C_S[:3, 3])
-
-
-def _lidar_in_box(points: np.ndarray, box_S) -> np.ndarray:
-    """The finite (N, 3) float64 points of an unorganized cloud inside the box (a LiDAR's
-    body frame has no "in front of the camera")."""
-    p = points.reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
-    return np.ascontiguousarray(p[box_S.contains(p)], dtype=np.float64)
-
-
-def _crop(i: _Input, box_S) -> np.ndarray:
-    if i.sensor.camera is None:
-        return _lidar_in_box(i.frame.points, box_S)
-    return crop(i.frame.points, box_S, i.sensor.camera)
-
-
-def _sample(i: _Input, box_S, n: int, rng, denoise, oversample: float) -> tuple[np.ndarray, float]:
-    if i.sensor.camera is None:
-        return downsample(_lidar_in_box(i.frame.points, box_S), n, rng), float("nan")
-    return sample_crop_with_share(i.frame.points, box_S, i.sensor.camera, n, rng, denoise, oversample)
+            out.append((name, _to_C(pts, i.T_C_S)))
+        return out
