@@ -22,6 +22,8 @@ every pass (``--passes``, default 4) so that load from other processes is shared
   its front; same intrinsics and noise), both rendered with the surface ending at the
   pallet's near face (a bed's edge) so that the chassis camera sees the pallet; what the
   second sensor costs is ``two-sensor`` against ``mast-multi`` (same code, one sensor less);
+  ``two-no-load`` is ``two-sensor`` with the load check off (``tracker.load_check: false``:
+  no second fit of the pallet's own surfaces), to show what that check costs;
 - ``naive``: the same pipeline and solver, but every frame's 40k-point crop is the ICP
   target: its KD-tree and normals are rebuilt every frame and the 7000-point reference is
   registered onto it.
@@ -54,7 +56,7 @@ import small_gicp
 from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, make_sensors, se3
 from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, make_synthetic_sensor, pallet_model, sensor_clouds
-from palletrack.tracking import IntegrityParams, MultiSensorTracker, PalletTracker, SensorFrame, tracker_kwargs
+from palletrack.tracking import IntegrityParams, MultiSensorTracker, PalletLayerParams, PalletTracker, SensorFrame, tracker_kwargs
 
 #: the bench's second sensor: a depth camera on the chassis, right of the pallet, looking up at its front
 MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
@@ -230,9 +232,11 @@ def main(argv=None) -> int:
         kwargs = tracker_kwargs(c)
         make = lambda **changes: PalletTracker(kin, make_camera(c), **{**kwargs, **changes})
         variants = {"tracker": make(), "no-checks": make(integrity=IntegrityParams(enabled=False)), "naive": NaiveVariant(make())}
-        multi = lambda names: MultiVariant(MultiSensorTracker(kin, [sn for n in names for sn in sensors if sn.name == n], **kwargs), clouds, names)
+        multi = lambda names, **more: MultiVariant(
+            MultiSensorTracker(kin, [sn for n in names for sn in sensors if sn.name == n], **kwargs, **more), clouds, names)
         variants["mast-multi"] = multi(["mast"])
         variants["two-sensor"] = multi(["mast", "chassis"])
+        variants["two-no-load"] = multi(["mast", "chassis"], pallet_layer=PalletLayerParams(enabled=False))
         if o3d is not None:
             o3d.utility.set_max_threads(threads)
             variants["open3d"] = Open3DVariant(make(), o3d)
@@ -250,7 +254,7 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     est = v.update(f.points_C, f.state)
                     times[name].append(1000.0 * (time.perf_counter() - t0))
-                    if name in ("tracker", "no-checks", "mast-multi", "two-sensor") and not est.valid:
+                    if name in ("tracker", "no-checks", "mast-multi", "two-sensor", "two-no-load") and not est.valid:
                         invalid[name] += 1
                         continue
                     errs[name].append((abs(math.degrees(est.relative_tilt - f.truth.relative_tilt)),
@@ -275,6 +279,9 @@ def main(argv=None) -> int:
     print(f"second sensor: two-sensor / mast-multi median {second(1):.3f} (1 thread), {second(2):.3f} (2 threads); "
           f"{results['two-sensor/2']['median_ms'] - results['mast-multi/2']['median_ms']:+.2f} ms per update with 2 threads; "
           f"mast-multi / tracker {ratio('mast-multi', 1):.3f} (1 thread), {ratio('mast-multi'):.3f} (2 threads)")
+    load = lambda th: results[f"two-sensor/{th}"]["median_ms"] / results[f"two-no-load/{th}"]["median_ms"]
+    print(f"load check: two-sensor / two-no-load median {load(1):.3f} (1 thread), {load(2):.3f} (2 threads); "
+          f"{results['two-sensor/2']['median_ms'] - results['two-no-load/2']['median_ms']:+.2f} ms per update with 2 threads")
     print(f"goal: update() median <= 10 ms with 2 threads: {'met' if ours['median_ms'] <= 10.0 else 'NOT met'} ({ours['median_ms']:.2f} ms)")
     summary = {
         "update_median_ms": round(ours["median_ms"], 3),
@@ -300,6 +307,9 @@ def main(argv=None) -> int:
         "second_sensor_cost_ms": round(results["two-sensor/2"]["median_ms"] - results["mast-multi/2"]["median_ms"], 3),
         "second_sensor_ratio": round(second(2), 3),
         "second_sensor_ratio_1thread": round(second(1), 3),
+        "load_check_cost_ms": round(results["two-sensor/2"]["median_ms"] - results["two-no-load/2"]["median_ms"], 3),
+        "load_check_ratio": round(load(2), 3),
+        "load_check_ratio_1thread": round(load(1), 3),
         "two_sensor_max_tilt_err_deg": round(results["two-sensor/2"]["max_tilt_err_deg"], 4),
         "two_sensor_max_height_err_mm": round(results["two-sensor/2"]["max_height_err_mm"], 3),
         "two_sensor_invalid_frames": results["two-sensor/2"]["invalid"],

@@ -17,6 +17,7 @@ from palletrack.tracking import Frame
 
 #: the preset: the mast camera and a chassis camera looking up at the pallet's front (docs/tracker.md)
 TWO_SENSORS = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "two-sensors.yaml"
+MAST_LIDAR = TWO_SENSORS.with_name("mast-lidar.yaml")
 MAST, CHASSIS = yaml.safe_load(TWO_SENSORS.read_text())["sensors"]
 SMALL = {"width_px": 64, "height_px": 48, "hfov_deg": 75, "vfov_deg": 65, "depth_range_m": [0.3, 6.0]}
 
@@ -41,12 +42,13 @@ def test_env_delivers_every_sensor_at_its_own_rate_and_the_mast_dropout_silences
     sensors = [{**MAST, "camera": {**SMALL, "rate_hz": 10}}, {**CHASSIS, "camera": {**SMALL, "rate_hz": 5}}]
     base = {"sensors": sensors, "sim.load.kind": "none", "camera.rate_hz": 10}
     got = _frames(base)
-    # both due at 0, 0.2, 0.4: one frame, the reference sensor's, the chassis camera's beside it
-    assert got == [(("mast", t), [("chassis", t)] if round(t * 10) % 2 == 0 else []) for t in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)]
-    # the mast camera drops out in [0.15, 0.35]: the chassis camera's frame at 0.2 comes alone
+    # one frame per mast frame, the chassis camera's newest beside it (its own stamp) until its next is due
+    assert got == [(("mast", t), [("chassis", round(0.2 * (round(t * 10) // 2), 3))]) for t in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)]
+    # the mast camera drops out in [0.15, 0.35]: the chassis camera's frame at 0.2 comes alone (the
+    # mast's last, at 0.1, is a whole period old: its next one was due), nothing arrives at 0.3
     dropped = _frames({**base, "sim.faults.camera_dropout_s": [0.15, 0.35]})
-    assert dropped == [(("mast", 0.0), [("chassis", 0.0)]), (("mast", 0.1), []), (("chassis", 0.2), []),
-                       (("mast", 0.4), [("chassis", 0.4)]), (("mast", 0.5), [])]
+    assert dropped == [(("mast", 0.0), [("chassis", 0.0)]), (("mast", 0.1), [("chassis", 0.0)]), (("chassis", 0.2), []),
+                       (("mast", 0.4), [("chassis", 0.4)]), (("mast", 0.5), [("chassis", 0.4)])]
 
 
 def test_env_freezes_the_mast_camera_alone_with_several_sensors():
@@ -114,11 +116,11 @@ def test_controller_pairs_each_sensor_frame_with_the_fork_state_at_its_own_stamp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["tall-carton-1.8"])
-def test_tall_load_with_mast_and_chassis_camera_unloads_without_drag(name):
+@pytest.mark.parametrize("name, config, second", [("tall-carton-1.8", TWO_SENSORS, "chassis"), ("tall-carton-1.5", MAST_LIDAR, "lidar")])
+def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, config, second):
     from palletrack.experiments.runner import run_scenario
 
-    r = run_scenario(load_config(TWO_SENSORS), name)
+    r = run_scenario(load_config(config), name)
     rec = r.record
     # physics truth, not the controller's claim
     assert rec.outcome == "completed", rec.outcome_reason
@@ -127,9 +129,11 @@ def test_tall_load_with_mast_and_chassis_camera_unloads_without_drag(name):
     made = [k for k, v in enumerate(est.valid) if np.isfinite(v)]
     assert len(made) > 20
     # the estimates came from both sensors, and the valid ones are within the tracker's tolerance of the truth
-    assert sum(est.sensors[k] == ("mast", "chassis") for k in made) >= 0.9 * len(made)
+    assert sum(set(est.sensors[k]) == {"mast", second} for k in made) >= 0.9 * len(made)
     assert np.mean(est.valid[made]) >= 0.9
     assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
+    # the load rides the pallet: the load check never fails (and where it judged, far from its 0.4 deg limit)
+    assert rec.max_load_shift_deg is None or rec.max_load_shift_deg < 0.35
 
 
 @pytest.mark.slow

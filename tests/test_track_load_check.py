@@ -13,9 +13,16 @@ import pytest
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_kinematics, make_sensors, se3
-from palletrack.synthetic import DepthNoise, make_synthetic_camera, make_synthetic_sensor, pallet_model, tall_load_descent
+from palletrack.synthetic import (
+    DepthNoise,
+    leaning_load,
+    make_synthetic_camera,
+    make_synthetic_sensor,
+    pallet_model,
+    sensor_clouds,
+    tall_load_descent,
+)
 from palletrack.synthetic.scene import load_model
-from palletrack.synthetic.sensors import bed_edge
 from palletrack.tracking import MultiSensorTracker, SensorFrame, tracker_kwargs
 from palletrack.tracking.pallet_layer import LoadFootprint
 
@@ -31,26 +38,17 @@ def rig():
 
 
 def _leaning(rig, load, lean_deg, start_height=0.3, n=8, size=(1.0, 1.0, 1.0), full_at=None):
-    """Frames of the descent and every sensor's cloud, the load leaning back by up to
-    ``lean_deg`` (reached at frame ``full_at``, default the last, and kept from there)."""
+    """Frames of the descent, every sensor's cloud, and the lean at each frame (rad): the load
+    leaning back by up to ``lean_deg``, reached at frame ``full_at`` (default the last)."""
     cfg, kin, sensors = rig
     p = cfg.pallet
     noise = DepthNoise.like_simulator(cfg)
     pallet = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
-    lm = load_model(p.length_m, p.width_m, load, size)
-    edge_P = se3.translation(lm.bounds()[0][0], 0.0, 0.0)
     frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), pallet, p.height_m, start_height, n, "pivot"))
     casters = {s.name: make_synthetic_sensor(s, noise, seed=k + 3) for k, s in enumerate(sensors)}
-    bed_x = kin.T_o_pallet(frames[0].state)[0, 3] - kin.pallet.length / 2.0
-    clouds, leans = [], []
-    for k, f in enumerate(frames):
-        a = math.radians(lean_deg * min(k, full_at or n - 1) / (full_at or n - 1))
-        T_P_load = edge_P @ se3.rot_y(-a) @ se3.invert(edge_P)
-        planes = [bed_edge(q, bed_x) for q in f.planes]
-        clouds.append({s.name: casters[s.name].render(s.T_o_S(kin, f.state), pallet, f.T_o_pallet, planes,
-                                                      others=[(lm, f.T_o_pallet @ T_P_load)]) for s in sensors})
-        leans.append(a)
-    return frames, clouds, leans
+    bodies = leaning_load(load_model(p.length_m, p.width_m, load, size), math.radians(lean_deg), n, full_at)
+    leans = [-se3.pitch(b[0][1]) for b in bodies]
+    return frames, sensor_clouds(kin, sensors, casters, pallet, frames, bodies), leans
 
 
 def _track(rig, frames, clouds, names, use=None):

@@ -23,7 +23,8 @@ class EstimateLog:
     ``valid``: 1 valid, 0 invalid, NaN no update that step; ``elapsed_s``: the tracker's
     compute time for the estimate; ``sensors`` / ``missing``: whose frames went into that
     row's estimate and which sensors sent none (``()`` / None: no estimate, or the single
-    camera).
+    camera); ``load_shift``: the estimate's pitch off the pallet's own surfaces where the
+    load check judged it (NaN elsewhere; ``TrackingEstimate.load_shift``).
     """
 
     t: np.ndarray
@@ -33,6 +34,7 @@ class EstimateLog:
     elapsed_s: np.ndarray
     sensors: list[tuple[str, ...]] = field(default_factory=list)
     missing: list[str | None] = field(default_factory=list)
+    load_shift: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def ok(self) -> np.ndarray:
@@ -50,7 +52,7 @@ class EstimateRecorder:
         self.ctl = controller
         self.on_progress = on_progress
         self.t_max = t_max
-        self.rows: list[tuple[float, float, float, float, float]] = []
+        self.rows: list[tuple[float, float, float, float, float, float]] = []
         self.sources: list[tuple[tuple[str, ...], str | None]] = []
 
     def on_reset(self, env, obs) -> None:
@@ -62,11 +64,11 @@ class EstimateRecorder:
         # during the episode's tail the controller is not stepped: no new estimate then
         e = info.estimate if info is not None and info.t == obs.t else None
         if e is None:
-            self.rows.append((obs.t, math.nan, math.nan, math.nan, math.nan))
+            self.rows.append((obs.t, math.nan, math.nan, math.nan, math.nan, math.nan))
         elif e.valid:
-            self.rows.append((obs.t, e.relative_tilt, e.height_offset, 1.0, e.elapsed_s))
+            self.rows.append((obs.t, e.relative_tilt, e.height_offset, 1.0, e.elapsed_s, e.load_shift))
         else:
-            self.rows.append((obs.t, math.nan, math.nan, 0.0, e.elapsed_s))
+            self.rows.append((obs.t, math.nan, math.nan, 0.0, e.elapsed_s, e.load_shift))
         self.sources.append(((), None) if e is None else (tuple(e.sensors), e.missing))
         if self.on_progress is not None and len(self.rows) % 25 == 0:
             self.on_progress(obs.t, self.t_max)
@@ -76,6 +78,6 @@ class EstimateRecorder:
             self.on_progress(log.duration_s, log.duration_s)  # the run ended here
 
     def estimates(self) -> EstimateLog:
-        a = np.array(self.rows, dtype=np.float64).reshape(-1, 5)
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 6)
         return EstimateLog(t=a[:, 0], relative_tilt=a[:, 1], height_offset=a[:, 2], valid=a[:, 3], elapsed_s=a[:, 4],
-                           sensors=[s for s, _ in self.sources], missing=[m for _, m in self.sources])
+                           load_shift=a[:, 5], sensors=[s for s, _ in self.sources], missing=[m for _, m in self.sources])

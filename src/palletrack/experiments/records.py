@@ -45,6 +45,9 @@ class RunRecord:
     withdraw_distance_bound_m: float | None = None  # the controller's bound on withdrawal travel
     phase_s: dict[str, float] = field(default_factory=dict)  # seconds in each of PHASES
     controller_mode: str = "paper"  # controller.mode
+    # the load check (several sensors): estimates it judged, and the largest |load shift| (deg)
+    load_check_judged: int = 0
+    max_load_shift_deg: float | None = None
 
     def to_json(self) -> dict:
         d = asdict(self)

@@ -130,6 +130,7 @@ def summarize(
     span = float(t_track[-1] - t_track[0]) if t_track.size > 1 else 0.0
     est_final = est.relative_tilt[ok][-1] * DEG if np.any(ok) else None
     lat = est.elapsed_s[np.isfinite(est.elapsed_s)]
+    shift = np.abs(est.load_shift[np.isfinite(est.load_shift)]) if est.load_shift.size else np.empty(0)
     t_done = log.done_time_s
     return RunRecord(
         scenario=name,
@@ -158,6 +159,8 @@ def summarize(
         camera_fallback_reason=log.camera_fallback_reason,
         withdraw_distance_bound_m=withdraw_bound,
         phase_s=phase_times(events, float(log.t[-1])),
+        load_check_judged=int(shift.size),
+        max_load_shift_deg=round(float(shift.max() * DEG), 3) if shift.size else None,
         controller_mode=mode,
     )
 

@@ -93,6 +93,7 @@ class RigFeed:
         self.rng = rng
         self._pending: list[tuple[float, Frame]] = []
         self._last: dict[str, Frame] = {}  # each sensor's newest cloud from outside a freeze
+        self._delivered: dict[str, Frame] = {}  # each sensor's newest frame delivered
 
     def capture(self, t: float) -> None:
         for f in self.rig.capture(t, self.rng):
@@ -106,7 +107,11 @@ class RigFeed:
 
     def arrived(self, t: float) -> Frame | None:
         """The newest frame that arrived by ``t`` (of the first sensor in ``sensors:`` order
-        among those stamped alike), with the other sensors' newest in ``others``."""
+        among those stamped alike; None when none arrived), with every other sensor's newest
+        delivered frame in ``others`` while it is its newest: younger than one period of that
+        sensor at the main frame's stamp (a 10 Hz LiDAR sweep goes with the three 30 Hz
+        camera frames until the next sweep; a sensor that stopped sending drops out when its
+        next frame is due)."""
         ready = [f for arrival, f in self._pending if arrival <= t + 1e-9]
         self._pending = [(a, f) for a, f in self._pending if a > t + 1e-9]
         newest: dict[str, Frame] = {}
@@ -114,10 +119,12 @@ class RigFeed:
             newest[f.sensor] = f
         if not newest:
             return None
+        self._delivered.update(newest)
         order = {s.name: k for k, s in enumerate(self.rig.sensors)}
-        frames = sorted(newest.values(), key=lambda f: order[f.sensor])
-        main = max(frames, key=lambda f: (f.stamp, -order[f.sensor]))  # the newest; on a tie the reference sensor
-        return replace(main, others=tuple(f for f in frames if f is not main))
+        main = max(newest.values(), key=lambda f: (f.stamp, -order[f.sensor]))  # the newest; on a tie the reference sensor
+        period = {s.name: 1.0 / s.rate_hz for s in self.rig.sensors}
+        others = [f for name, f in self._delivered.items() if name != main.sensor and main.stamp - f.stamp < period[name] - 1e-6]
+        return replace(main, others=tuple(sorted(others, key=lambda f: order[f.sensor])))
 
 
 def make_sensor_rig(cfg, model: mujoco.MjModel, data: mujoco.MjData, backend: str = "auto") -> SensorRig:

@@ -21,7 +21,7 @@ from .scene import (
 from .sequence import SyntheticFrame, TrackerTruth, descent_sequence, displaced_case, ground_truth
 from .camera import NO_NOISE, DepthNoise, SyntheticDepthCamera, make_synthetic_camera
 from .sensors import LidarNoise, SyntheticLidar, bed_edge, make_synthetic_sensor, render_sensors
-from .suite import ACCURACY_CORNERS, TALL_LOAD_MODES, accuracy_random_cases, displaced_frame, sensor_clouds, tall_load_descent
+from .suite import ACCURACY_CORNERS, TALL_LOAD_MODES, accuracy_random_cases, displaced_frame, leaning_load, sensor_clouds, tall_load_descent
 
 __all__ = [
     "LOADS",
@@ -52,4 +52,5 @@ __all__ = [
     "bed_edge",
     "tall_load_descent",
     "sensor_clouds",
+    "leaning_load",
 ]

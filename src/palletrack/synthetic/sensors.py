@@ -101,9 +101,11 @@ def render_sensors(
     model: SceneModel,
     T_o_pallet: np.ndarray,
     planes: Sequence[Plane] = (),
+    others: Sequence[tuple[SceneModel, np.ndarray]] = (),
 ) -> dict[str, np.ndarray]:
-    """One cloud per sensor (by name) seen at ``state`` through its own chain."""
-    return {s.name: casters[s.name].render(s.T_o_S(kin, state), model, T_o_pallet, planes) for s in sensors}
+    """One cloud per sensor (by name) seen at ``state`` through its own chain (``others``:
+    more bodies, (model, pose in o) each)."""
+    return {s.name: casters[s.name].render(s.T_o_S(kin, state), model, T_o_pallet, planes, others=others) for s in sensors}
 
 
 def bed_edge(plane: Plane, x_min_o: float) -> Plane:

@@ -8,7 +8,8 @@
   :func:`displaced_frame` renders one.
 - :func:`tall_load_descent`: issue 14's tall-load descent: the fork lowers 0.2 m and
   tilts to -3 deg while the pallet pivots on its far bottom edge to -2.8 deg;
-  :func:`sensor_clouds`: the same frames seen by every configured sensor.
+  :func:`sensor_clouds`: the same frames seen by every configured sensor (with
+  :func:`leaning_load`, a load that leans on its pallet as it goes).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ..kinematics import ForkState, TruckKinematics
+from ..kinematics import ForkState, TruckKinematics, se3
 from .camera import SyntheticDepthCamera
 from .scene import SceneModel, displaced_pallet_pose, ground_plane, support_plane
 from .sensors import bed_edge, render_sensors
@@ -31,6 +32,7 @@ __all__ = [
     "TALL_LOAD_MODES",
     "tall_load_descent",
     "sensor_clouds",
+    "leaning_load",
 ]
 
 #: (descent m, tilt change deg, relative pitch deg, height offset m): the corners of the
@@ -127,9 +129,25 @@ def tall_load_descent(
     )
 
 
-def sensor_clouds(kin: TruckKinematics, sensors, casters: dict, model: SceneModel, frames: list[SyntheticFrame]) -> list[dict]:
+def sensor_clouds(
+    kin: TruckKinematics, sensors, casters: dict, model: SceneModel, frames: list[SyntheticFrame], bodies=None
+) -> list[dict]:
     """Each frame seen by every sensor (name -> cloud), the surface ending at the pallet's
     near face at the first frame (a bed's edge: a sensor low on the chassis sees the pallet
-    over it rather than the bed's underside)."""
+    over it rather than the bed's underside). ``bodies``: per frame, more bodies as
+    (model, pose in the pallet frame) (e.g. a load moving on the pallet, :func:`leaning_load`)."""
     edge = kin.T_o_pallet(frames[0].state)[0, 3] - kin.pallet.length / 2.0
-    return [render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes]) for f in frames]
+    out = []
+    for k, f in enumerate(frames):
+        others = [(m, f.T_o_pallet @ T) for m, T in bodies[k]] if bodies is not None else ()
+        out.append(render_sensors(casters, sensors, kin, f.state, model, f.T_o_pallet, [bed_edge(q, edge) for q in f.planes], others))
+    return out
+
+
+def leaning_load(load: SceneModel, lean: float, num_frames: int, full_at: int | None = None) -> list[list[tuple[SceneModel, np.ndarray]]]:
+    """Per frame, the load leaning back about its near bottom edge on the pallet by ``lean``
+    (rad) times ``k / full_at`` (default the last frame), held from ``full_at`` on: the
+    ``bodies`` of :func:`sensor_clouds` for a load that does not ride its pallet rigidly."""
+    full = full_at or num_frames - 1
+    edge = se3.translation(load.bounds()[0][0], 0.0, 0.0)
+    return [[(load, edge @ se3.rot_y(-lean * min(k, full) / full) @ se3.invert(edge))] for k in range(num_frames)]
