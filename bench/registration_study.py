@@ -455,6 +455,7 @@ def lean_study(quick: bool) -> int:
     worst |relative-tilt error| of a valid estimate, invalid frames, the frame the load check
     first failed, and the largest |load shift| it measured."""
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
+    from test_track_load_check import GUARD
     from test_track_multi import CHASSIS, MAST  # the tested mounts, one home
 
     from palletrack.kinematics import make_sensors
@@ -462,7 +463,7 @@ def lean_study(quick: bool) -> int:
     from palletrack.synthetic.scene import load_model
     from palletrack.tracking import MultiSensorTracker, SensorFrame
 
-    cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
+    cfg = load_config(overrides={"sensors": [MAST, CHASSIS, GUARD]})
     kin, sensors = make_kinematics(cfg), make_sensors(cfg)
     p = cfg.pallet
     noise = DepthNoise.like_simulator(cfg)
@@ -470,9 +471,11 @@ def lean_study(quick: bool) -> int:
     loads = {"carton 0.75 m": ("carton", (1.0, 1.0, 1.0)), "box 1.2 m": ("box", (1.0, 1.0, 1.2)), "box 1.5 m": ("box", (1.0, 1.0, 1.5))}
     leans = (0.0, 1.0) if quick else (0.0, 0.5, 1.0)
     starts = (0.3,) if quick else (0.3, 0.8, 1.4)
-    sets = {"mast": ["mast"], "mast+chassis cam": ["mast", "chassis"]}
+    sets = {"mast": ["mast"], "mast+chassis cam": ["mast", "chassis"], "mast+guard cam": ["mast", "guard"]}
     print("== a load leaning back on its pallet (about its near bottom edge) while the pallet does issue 14's descent (8 frames)")
-    print("   per sensor set: worst |tilt err| of a valid estimate / invalid frames of 7 / first frame the load check failed / max |load shift|")
+    print("   mounts: chassis cam low on the chassis at the pallet's front (configs/two-sensors.yaml), guard cam high on the")
+    print("   chassis at its side (configs/mast-guard.yaml); per sensor set: worst |tilt err| of a valid estimate / invalid")
+    print("   frames of 7 / first frame the load check failed / max |load shift| (frames it judged)")
     print(f"{'load':>13} {'lean°':>5} {'fork m':>6} | " + " | ".join(f"{k:>36}" for k in sets))
     rows, worst = [], {k: {} for k in sets}
     for label, (kind, size) in loads.items():

@@ -18,6 +18,7 @@ from palletrack.tracking import Frame
 #: the preset: the mast camera and a chassis camera looking up at the pallet's front (docs/tracker.md)
 TWO_SENSORS = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "two-sensors.yaml"
 MAST_LIDAR = TWO_SENSORS.with_name("mast-lidar.yaml")
+MAST_GUARD = TWO_SENSORS.with_name("mast-guard.yaml")
 MAST, CHASSIS = yaml.safe_load(TWO_SENSORS.read_text())["sensors"]
 SMALL = {"width_px": 64, "height_px": 48, "hfov_deg": 75, "vfov_deg": 65, "depth_range_m": [0.3, 6.0]}
 
@@ -116,7 +117,9 @@ def test_controller_pairs_each_sensor_frame_with_the_fork_state_at_its_own_stamp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, config, second", [("tall-carton-1.8", TWO_SENSORS, "chassis"), ("tall-carton-1.5", MAST_LIDAR, "lidar")])
+@pytest.mark.parametrize("name, config, second", [
+    ("tall-carton-1.8", TWO_SENSORS, "chassis"), ("tall-carton-1.5", MAST_LIDAR, "lidar"), ("tall-carton-1.2", MAST_GUARD, "guard"),
+])
 def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, config, second):
     from palletrack.experiments.runner import run_scenario
 
@@ -132,8 +135,10 @@ def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, con
     assert sum(set(est.sensors[k]) == {"mast", second} for k in made) >= 0.9 * len(made)
     assert np.mean(est.valid[made]) >= 0.9
     assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
-    # the load rides the pallet: the load check never fails (and where it judged, far from its 0.4 deg limit)
-    assert rec.max_load_shift_deg is None or rec.max_load_shift_deg < 0.35
+    # the load rides the pallet: the load check never fails (its limit: 0.2 deg, or 25 of its fit's sigmas)
+    assert "load: " not in (rec.outcome_reason or "")
+    if second == "guard":  # the camera high at the pallet's side sees its deck's side strip at every height
+        assert rec.load_check_judged >= 0.9 * len(made) and rec.max_load_shift_deg < 0.2
 
 
 @pytest.mark.slow

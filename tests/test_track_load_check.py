@@ -7,9 +7,11 @@ what the descent says, the load does not ride it rigidly.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_kinematics, make_sensors, se3
@@ -28,12 +30,14 @@ from palletrack.tracking.pallet_layer import LoadFootprint
 
 from test_track_multi import CHASSIS, MAST
 
-LIMIT_DEG = 0.4  # tracker.load_check_min_shift_deg
+#: a depth camera high on the chassis at the pallet's side (configs/mast-guard.yaml)
+GUARD = yaml.safe_load((Path(__file__).resolve().parents[1] / "src/palletrack/configs/mast-guard.yaml").read_text())["sensors"][1]
+LIMIT_DEG = 0.2  # tracker.load_check_min_shift_deg
 
 
 @pytest.fixture(scope="module")
 def rig():
-    cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
+    cfg = load_config(overrides={"sensors": [MAST, CHASSIS, GUARD]})
     return cfg, make_kinematics(cfg), make_sensors(cfg)
 
 
@@ -79,41 +83,66 @@ def test_the_load_footprint_drops_what_stands_on_the_deck_and_keeps_the_deck_aro
     assert LoadFootprint.of(deck, above=0.02, cell=0.01, clearance=0.03).clear(load).all()  # no load: nothing to drop
 
 
-def test_a_load_leaning_on_its_pallet_is_caught_with_the_chassis_camera_and_missed_by_the_mast_alone(rig):
-    frames, clouds, leans = _leaning(rig, "carton", 1.0)
+@pytest.mark.parametrize("start_height", [pytest.param(0.3, marks=pytest.mark.slow), pytest.param(0.8, marks=pytest.mark.slow), 1.4])
+def test_with_the_guard_camera_a_leaning_load_gives_no_valid_estimate_off_by_a_quarter_degree(rig, start_height):
+    frames, clouds, leans = _leaning(rig, "box", 1.0, start_height=start_height, size=(1.0, 1.0, 1.2))
     # the mast camera alone: its view of the pallet cannot pin the pallet's pitch apart from the load
     mast, alone = _track(rig, frames, clouds, ["mast"])
     assert mast.pallet_layer.reference is None and "pin its pitch" in mast.pallet_layer.reason
-    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(alone, frames[1:]) if e.valid) > LIMIT_DEG + 0.1
-    # with the chassis camera: the lean is measured while it grows, then the estimates stop
-    both, est = _track(rig, frames, clouds, ["mast", "chassis"])
-    assert both.pallet_layer.reference is not None
+    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(alone, frames[1:]) if e.valid) > 0.9
+    # with the camera high on the chassis: the lean is measured while it grows, then the estimates stop
+    both, est = _track(rig, frames, clouds, ["mast", "guard"])
     valid = [(e, f, a) for e, f, a in zip(est, frames[1:], leans[1:]) if e.valid]
-    assert valid and max(abs(_tilt_error_deg(e, f)) for e, f, _ in valid) < LIMIT_DEG + 0.05
+    assert valid and max(abs(_tilt_error_deg(e, f)) for e, f, _ in valid) < 0.25
     for e, _, a in valid:  # the joint fit leans with the load: load_shift is that lean, seen on the pallet's own surfaces
-        assert abs(e.load_shift + a) < math.radians(0.15), (math.degrees(e.load_shift), math.degrees(a))
+        assert abs(e.load_shift + a) < math.radians(0.1), (math.degrees(e.load_shift), math.degrees(a))
     first = next(k for k, e in enumerate(est) if not e.valid)
     assert "load: " in est[first].reason and "moved on the pallet" in est[first].reason
     assert not any(e.valid for e in est[first:])  # and nothing after it passes
+    # the same load riding its pallet: every estimate valid, checked, accurate
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=start_height, size=(1.0, 1.0, 1.2))
+    _, est = _track(rig, frames, clouds, ["mast", "guard"])
+    assert all(e.valid and np.isfinite(e.load_shift) for e in est), [e.reason for e in est]
+    assert max(abs(math.degrees(e.load_shift)) for e in est) < 0.1
+    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:])) < 0.10
+
+
+def test_a_chassis_camera_at_the_pallets_front_catches_a_lean_at_a_low_lift(rig):
+    frames, clouds, leans = _leaning(rig, "carton", 1.0)
+    both, est = _track(rig, frames, clouds, ["mast", "chassis"])
+    assert both.pallet_layer.reference is not None
+    # its view of the deck in front of the load is looser (std 0.005-0.02 deg, 25 of them the limit)
+    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:]) if e.valid) < 0.3
+    first = next(k for k, e in enumerate(est) if not e.valid)
+    assert "load: " in est[first].reason and not any(e.valid for e in est[first:])
 
 
 def test_once_the_load_moved_a_frame_that_cannot_check_it_is_not_used(rig):
-    # a 1.2 m box leans 0.7 deg by frame 3 and stays so; the chassis camera stops sending after
+    # a 1.2 m box leans 0.7 deg by frame 3 and stays so; the guard camera stops sending after
     # frame 4, and the mast camera alone sees too little of the pallet to check the load
     frames, clouds, _ = _leaning(rig, "box", 0.7, size=(1.0, 1.0, 1.2), full_at=3)
-    _, est = _track(rig, frames, clouds, ["mast", "chassis"], use=lambda k: ["mast", "chassis"] if k <= 4 else ["mast"])
-    caught = [k for k, e in enumerate(est[:4]) if not e.valid and "load: " in e.reason]
-    assert caught, [e.reason for e in est]
-    assert not any(e.valid for e in est[caught[0]:])
+    _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast", "guard"] if k <= 4 else ["mast"])
+    failed = [k for k, e in enumerate(est[:4]) if not e.valid and "load: " in e.reason]
+    assert len(failed) >= 2 and failed[1] == failed[0] + 1, [e.reason for e in est]  # twice in a row: the load moved
+    assert not any(e.valid for e in est[failed[0]:])
     for e in est[4:]:
-        assert e.reason.startswith("the load moved on the pallet") and "no frame from chassis" in e.reason, e.reason
+        assert e.reason.startswith("the load moved on the pallet") and "no frame from guard" in e.reason, e.reason
 
 
-def test_a_rigid_tall_load_raises_no_load_alarm(rig):
-    frames, clouds, _ = _leaning(rig, "box", 0.0, size=(1.0, 1.0, 1.5))
-    _, est = _track(rig, frames, clouds, ["mast", "chassis"])
-    assert all(e.valid for e in est), [e.reason for e in est if not e.valid]
-    judged = [e for e in est if np.isfinite(e.load_shift)]
-    assert len(judged) >= len(est) // 2
-    assert max(abs(math.degrees(e.load_shift)) for e in judged) < 0.15
-    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:])) < 0.10
+def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
+    """The load sways 1 deg at one frame only: that frame is invalid, the checked ones after
+    it are valid, and so is a frame the load check cannot judge (the guard camera silent):
+    only failures in a row make the load count as moved."""
+    cfg, kin, sensors = rig
+    p = cfg.pallet
+    noise = DepthNoise.like_simulator(cfg)
+    pallet = pallet_model(p.length_m, p.width_m, p.height_m, p.deck_thickness_m, load="none")
+    frames = list(tall_load_descent(kin, make_synthetic_camera(cfg, noise, seed=1), pallet, p.height_m, 0.8, 8, "pivot"))
+    casters = {s.name: make_synthetic_sensor(s, noise, seed=k + 3) for k, s in enumerate(sensors)}
+    box = load_model(p.length_m, p.width_m, "box", (1.0, 1.0, 1.2))
+    upright, swayed = leaning_load(box, 0.0, 2)[0], leaning_load(box, math.radians(1.0), 2)[1]
+    clouds = sensor_clouds(kin, sensors, casters, pallet, frames, [swayed if k == 3 else upright for k in range(len(frames))])
+    _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast"] if k == 7 else ["mast", "guard"])
+    assert not est[2].valid and "load: " in est[2].reason
+    assert all(e.valid for k, e in enumerate(est) if k != 2), [e.reason for e in est]
+    assert est[6].sensors == ("mast",) and not np.isfinite(est[6].load_shift)  # not checked, and still used

@@ -177,12 +177,13 @@ class TrackerConfig(ConfigModel):
     integrity_max_part_deg: float = Field(default=0.5, gt=0.0)
     # the load check (tracking.pallet_layer; MultiSensorTracker): the pallet's own surfaces
     # fitted apart from the load, where they pin its pitch to load_check_max_pitch_std_deg;
-    # a fit of pallet and load pitched more than load_check_min_shift_deg off it: the load
-    # moved on the pallet, and the estimate is invalid
+    # a fit of pallet and load pitched more than max(load_check_min_shift_deg, load_check_sigmas
+    # x that fit's std) off it: the load moved on the pallet, and the estimate is invalid
     load_check: bool = True
     load_check_points: int = Field(default=3000, ge=300)
     load_check_max_pitch_std_deg: float = Field(default=0.02, gt=0.0)
-    load_check_min_shift_deg: float = Field(default=0.4, gt=0.0)
+    load_check_min_shift_deg: float = Field(default=0.2, gt=0.0)
+    load_check_sigmas: float = Field(default=25.0, gt=0.0)
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":

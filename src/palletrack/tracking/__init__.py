@@ -155,4 +155,5 @@ def pallet_layer_params(cfg) -> PalletLayerParams:
         num_points=t.load_check_points,
         max_pitch_std=math.radians(t.load_check_max_pitch_std_deg),
         min_disagreement=math.radians(t.load_check_min_shift_deg),
+        sigmas=t.load_check_sigmas,
     )

@@ -20,7 +20,8 @@ at that stamp (:class:`SensorFrame`):
 - when the sensors see enough of the pallet's own surfaces to pin its pitch (a camera on
   the chassis at its front, at low lifts), a second fit of those alone
   (:mod:`.pallet_layer`): the ``"load"`` check; a load that leaned on the pallet by more
-  than its limit makes the estimate invalid, and so are later ones that it cannot check.
+  than its limit makes the estimate invalid, and once it failed twice in a row so are
+  later ones that it cannot check.
 
 A sensor that sends no frame is named in ``TrackingEstimate.missing``; tracking goes on
 with the others. ``start`` / ``update`` (one cloud of the reference sensor) still work.
@@ -122,6 +123,7 @@ class MultiSensorTracker(PalletTracker):
         self._layer_fractions: dict[str, float] = {}
         self._layer_keep = 0.5  # share of the layer's sampled points outside the load's footprint, learnt
         self._load_moved: str | None = None  # once the load was seen to move: what was seen
+        self._load_fails = 0  # failed load checks in a row
 
     @property
     def pallet_layer(self) -> PalletLayer | None:
@@ -253,6 +255,7 @@ class MultiSensorTracker(PalletTracker):
         T_C_fork = self.kinematics.T_C_fork(state)
         bundle = _Bundle(self._input(f, T_C_fork, state, prior_T_o_pallet) for f in frames)
         estimate = self._track(bundle, state, prior_T_o_pallet, t0)
+        self._count_load_checks(estimate)
         present = tuple(f.sensor for f in frames)
         absent = [s.name for s in self.sensors if s.name not in present]
         missing = None
@@ -290,14 +293,22 @@ class MultiSensorTracker(PalletTracker):
         usable = fit is not None and fit.usable
         why = fit.note if fit is not None else f"only {measured.shape[0]} points of the pallet's own surfaces in this frame"
         check = load_check(fit, p, None if fit is not None else why)
-        if check.failed:
-            self._load_moved = check.note
         estimate = replace(_with_check(estimate, check), load_shift=fit.load_shift if usable else float("nan"))
         if self._load_moved is not None and estimate.valid and not usable:
             # the load was seen to move on the pallet, and now nothing can tell them apart
             return TrackingEstimate.invalid(f"the load moved on the pallet ({self._load_moved}); now {why}",
                                             integrity=estimate.integrity, **_numbers(estimate))
         return estimate
+
+    def _count_load_checks(self, estimate: TrackingEstimate) -> None:
+        """One frame's load check: a failure in a row more, or none; ``latch_after`` in a row
+        and the load counts as moved (for the rest of the descent)."""
+        check = next((c for c in estimate.integrity.checks if c.name == "load"), None)
+        if check is None or not check.applicable:
+            return
+        self._load_fails = self._load_fails + 1 if check.failed else 0
+        if self._load_fails >= self.pallet_layer_params.latch_after and self._load_moved is None:
+            self._load_moved = check.note
 
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""

@@ -19,14 +19,16 @@ variance): a depth camera on the chassis that sees the deck in front of the load
 ``max_pitch_std``, and a fit judges only when its own does.
 
 That precision is optimistic: the strips a load leaves visible carry systematic errors the
-point-to-plane model does not know (in the simulator, rigid loads put the joint fit up to
-0.24 deg off a usable layer fit), so the check fails only above ``min_disagreement``
-(0.4 deg) and the layer fit is never reported as the estimate (docs/tracker.md, "The load
-check").
+point-to-plane model does not know. In the simulator, rigid loads put the joint fit up to
+0.17 deg off the layer fit at a std of 0.006-0.008 deg (a camera high on the chassis that
+sees the deck's side strip), and up to 0.24 deg at 0.014-0.02 deg (one low on the chassis
+that sees its front): about 25 of its own sigmas. So the check fails above
+``max(min_disagreement, sigmas * std)`` (0.2 deg, 25 sigma), a single failed frame is only
+invalid, and ``latch_after`` failures in a row make the load count as moved. The layer fit
+is never reported as the estimate (docs/tracker.md, "The load check").
 
 :func:`load_check` is the :class:`~palletrack.tracking.integrity.Check` ``"load"``: the
-joint fit's pitch relative to the layer fit's, failing above ``max(min_disagreement,
-sigmas * std)``.
+joint fit's pitch relative to the layer fit's.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ __all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "bui
 class PalletLayerParams:
     """Settings of the pallet-layer fit (metres, radians); ``enabled=False`` skips it.
     ``below_top``: how far under the deck's top the layer reaches (None: the tracker's
-    ``crop_below_top``)."""
+    ``crop_below_top``). ``latch_after``: this many failed load checks in a row and the
+    load counts as moved: from then on an estimate the layer cannot check is invalid."""
 
     enabled: bool = True
     num_points: int = 3000
@@ -57,8 +60,9 @@ class PalletLayerParams:
     load_clearance: float = 0.03
     cell: float = 0.01
     max_pitch_std: float = math.radians(0.02)
-    min_disagreement: float = math.radians(0.4)
-    sigmas: float = 7.5
+    min_disagreement: float = math.radians(0.2)
+    sigmas: float = 25.0
+    latch_after: int = 2
     min_points: int = 300
     below_top: float | None = None
 
@@ -67,8 +71,8 @@ class PalletLayerParams:
             raise ValueError("PalletLayerParams: num_points >= min_points >= 10")
         if not (self.cell > 0 and self.load_clearance >= 0 and self.top > 0):
             raise ValueError("PalletLayerParams: cell > 0, load_clearance >= 0, top > 0")
-        if not (self.max_pitch_std > 0 and self.min_disagreement > 0 and self.sigmas > 0):
-            raise ValueError("PalletLayerParams: max_pitch_std, min_disagreement, sigmas > 0")
+        if not (self.max_pitch_std > 0 and self.min_disagreement > 0 and self.sigmas > 0 and self.latch_after >= 1):
+            raise ValueError("PalletLayerParams: max_pitch_std, min_disagreement, sigmas > 0, latch_after >= 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +206,8 @@ def load_check(fit: LayerFit | None, params: PalletLayerParams, reason: str | No
         abs(fit.load_shift),
         threshold,
         note=f"the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off the pallet's own surfaces "
-        f"(limit {math.degrees(threshold):.2f} deg): the load has moved on the pallet",
+        f"(their fit's pitch std {math.degrees(fit.pitch_std):.3f} deg; limit {math.degrees(threshold):.2f} deg): "
+        "the load has moved on the pallet",
     )
 
 
