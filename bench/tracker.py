@@ -22,8 +22,10 @@ every pass (``--passes``, default 4) so that load from other processes is shared
   its front; same intrinsics and noise), both rendered with the surface ending at the
   pallet's near face (a bed's edge) so that the chassis camera sees the pallet; what the
   second sensor costs is ``two-sensor`` against ``mast-multi`` (same code, one sensor less);
-  ``two-no-load`` is ``two-sensor`` with the load check off (``tracker.load_check: false``:
-  no second fit of the pallet's own surfaces), to show what that check costs;
+  ``guard`` is the mast camera plus a depth camera high on the chassis at the pallet's side
+  (``configs/mast-guard.yaml``: it sees the deck beside the load, so the load check runs at
+  every frame) and ``guard-no-load`` the same with the load check off (``tracker.load_check:
+  false``: no second fit of the pallet's own surfaces), to show what that check costs;
 - ``naive``: the same pipeline and solver, but every frame's 40k-point crop is the ICP
   target: its KD-tree and normals are rebuilt every frame and the 7000-point reference is
   registered onto it.
@@ -50,17 +52,23 @@ import platform
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
-import small_gicp
+import yaml
+
+import palletrack
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_camera, make_kinematics, make_sensors, se3
 from palletrack.synthetic import DepthNoise, descent_sequence, make_synthetic_camera, make_synthetic_sensor, pallet_model, sensor_clouds
 from palletrack.tracking import IntegrityParams, MultiSensorTracker, PalletLayerParams, PalletTracker, SensorFrame, tracker_kwargs
 
-#: the bench's second sensor: a depth camera on the chassis, right of the pallet, looking up at its front
-MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
-CHASSIS = {"name": "chassis", "kind": "depth_camera", "mount": {"link": "o", "xyz_m": [0.45, -0.75, 0.40], "rpy_deg": [0, -25, 46]}}
+#: the bench's second sensors, from the presets: a depth camera low on the chassis at the
+#: pallet's front (configs/two-sensors.yaml), one high on the chassis at its side (mast-guard.yaml)
+_PRESETS = Path(palletrack.__file__).resolve().parent / "configs"
+MAST, CHASSIS = yaml.safe_load((_PRESETS / "two-sensors.yaml").read_text())["sensors"]
+GUARD = yaml.safe_load((_PRESETS / "mast-guard.yaml").read_text())["sensors"][1]
 from palletrack.tracking.steps import build_reference, extract, register, sample_crop
 
 
@@ -215,12 +223,12 @@ def main(argv=None) -> int:
           f"relative tilt {math.degrees(frames[-1].truth.relative_tilt):+.2f} deg")
     assert frames[0].points_C.shape == (576, 640, 3)
 
-    multi_cfg = load_config(overrides={"sensors": [MAST, CHASSIS]})
+    multi_cfg = load_config(overrides={"sensors": [MAST, CHASSIS, GUARD]})
     sensors = make_sensors(multi_cfg)
     casters = {sn.name: make_synthetic_sensor(sn, DepthNoise(sigma_m=0.002), seed=k + 5) for k, sn in enumerate(sensors)}
     t = time.perf_counter()
     clouds = sensor_clouds(kin, sensors, casters, model, frames)
-    print(f"  mast + chassis camera, the surface ending at the pallet's near face: {time.perf_counter() - t:.1f} s")
+    print(f"  mast, chassis and guard cameras, the surface ending at the pallet's near face: {time.perf_counter() - t:.1f} s")
 
     o3d, o3d_error = (None, "skipped with --no-open3d") if args.no_open3d else import_open3d()
     if o3d is None:
@@ -236,7 +244,8 @@ def main(argv=None) -> int:
             MultiSensorTracker(kin, [sn for n in names for sn in sensors if sn.name == n], **kwargs, **more), clouds, names)
         variants["mast-multi"] = multi(["mast"])
         variants["two-sensor"] = multi(["mast", "chassis"])
-        variants["two-no-load"] = multi(["mast", "chassis"], pallet_layer=PalletLayerParams(enabled=False))
+        variants["guard"] = multi(["mast", "guard"])
+        variants["guard-no-load"] = multi(["mast", "guard"], pallet_layer=PalletLayerParams(enabled=False))
         if o3d is not None:
             o3d.utility.set_max_threads(threads)
             variants["open3d"] = Open3DVariant(make(), o3d)
@@ -254,7 +263,7 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     est = v.update(f.points_C, f.state)
                     times[name].append(1000.0 * (time.perf_counter() - t0))
-                    if name in ("tracker", "no-checks", "mast-multi", "two-sensor", "two-no-load") and not est.valid:
+                    if name in ("tracker", "no-checks", "mast-multi", "two-sensor", "guard", "guard-no-load") and not est.valid:
                         invalid[name] += 1
                         continue
                     errs[name].append((abs(math.degrees(est.relative_tilt - f.truth.relative_tilt)),
@@ -279,9 +288,9 @@ def main(argv=None) -> int:
     print(f"second sensor: two-sensor / mast-multi median {second(1):.3f} (1 thread), {second(2):.3f} (2 threads); "
           f"{results['two-sensor/2']['median_ms'] - results['mast-multi/2']['median_ms']:+.2f} ms per update with 2 threads; "
           f"mast-multi / tracker {ratio('mast-multi', 1):.3f} (1 thread), {ratio('mast-multi'):.3f} (2 threads)")
-    load = lambda th: results[f"two-sensor/{th}"]["median_ms"] / results[f"two-no-load/{th}"]["median_ms"]
-    print(f"load check: two-sensor / two-no-load median {load(1):.3f} (1 thread), {load(2):.3f} (2 threads); "
-          f"{results['two-sensor/2']['median_ms'] - results['two-no-load/2']['median_ms']:+.2f} ms per update with 2 threads")
+    load = lambda th: results[f"guard/{th}"]["median_ms"] / results[f"guard-no-load/{th}"]["median_ms"]
+    print(f"load check: guard / guard-no-load median {load(1):.3f} (1 thread), {load(2):.3f} (2 threads); "
+          f"{results['guard/2']['median_ms'] - results['guard-no-load/2']['median_ms']:+.2f} ms per update with 2 threads")
     print(f"goal: update() median <= 10 ms with 2 threads: {'met' if ours['median_ms'] <= 10.0 else 'NOT met'} ({ours['median_ms']:.2f} ms)")
     summary = {
         "update_median_ms": round(ours["median_ms"], 3),
@@ -307,7 +316,9 @@ def main(argv=None) -> int:
         "second_sensor_cost_ms": round(results["two-sensor/2"]["median_ms"] - results["mast-multi/2"]["median_ms"], 3),
         "second_sensor_ratio": round(second(2), 3),
         "second_sensor_ratio_1thread": round(second(1), 3),
-        "load_check_cost_ms": round(results["two-sensor/2"]["median_ms"] - results["two-no-load/2"]["median_ms"], 3),
+        "guard_median_ms": round(results["guard/2"]["median_ms"], 3),
+        "guard_no_load_median_ms": round(results["guard-no-load/2"]["median_ms"], 3),
+        "load_check_cost_ms": round(results["guard/2"]["median_ms"] - results["guard-no-load/2"]["median_ms"], 3),
         "load_check_ratio": round(load(2), 3),
         "load_check_ratio_1thread": round(load(1), 3),
         "two_sensor_max_tilt_err_deg": round(results["two-sensor/2"]["max_tilt_err_deg"], 4),

@@ -15,8 +15,11 @@ out, and off the load's footprint (the cells of a ``cell`` grid under the load, 
 can judge the joint one is its own pitch precision (information scaled by its residual
 variance): a depth camera on the chassis that sees the deck in front of the load gives
 0.005-0.02 deg, the mast camera alone on a carton 0.02-0.03 deg, under a 1.5 m box
-0.05-0.13 deg. The layer is built only when its predicted precision at ``start`` meets
-``max_pitch_std``, and a fit judges only when its own does.
+0.05-0.13 deg. A fit judges only when its own precision meets ``max_pitch_std``, and the
+layer is built only when its precision predicted at ``start`` meets half of it: the
+updates' fits came out 1-1.5 times that prediction (0.018 -> 0.027-0.038 deg in
+``bench/tracker.py``'s descent), so a layer predicted above half the limit is rarely
+usable, and would cost a registration per frame for nothing.
 
 That precision is optimistic: the strips a load leaves visible carry systematic errors the
 point-to-plane model does not know. In the simulator, rigid loads put the joint fit up to
@@ -157,9 +160,9 @@ def build_layer(
     lo = np.array([lo[0] - m, lo[1] - m, -below_top])
     hi = np.array([hi[0] + m, hi[1] + m, params.top])
     box = OrientedBox(se3.translation(*((lo + hi) / 2.0)), (hi - lo) / 2.0, "pallet")
-    if not std <= params.max_pitch_std:
+    if not std <= params.max_pitch_std / 2:  # the updates' fits come out 1-1.5 times the start's prediction
         return PalletLayer(None, footprint, box, std, f"the pallet's own surfaces in view pin its pitch to {math.degrees(std):.3f} deg "
-                           f"(need {math.degrees(params.max_pitch_std):.3f} deg)")
+                           f"(need {math.degrees(params.max_pitch_std / 2):.3f} deg at start)")
     return PalletLayer(ref, footprint, box, std)
 
 
