@@ -121,7 +121,7 @@ class MultiSensorTracker(PalletTracker):
         self._depth0: dict[str, np.ndarray] = {}  # each camera's start depth image (visibility)
         self._layer: PalletLayer | None = None
         self._layer_fractions: dict[str, float] = {}
-        self._layer_keep = 0.5  # share of the layer's sampled points outside the load's footprint, learnt
+        self._layer_keep: dict[str, float] = {}  # per sensor: share of its layer points off the load's footprint, learnt
         self._load_moved: str | None = None  # once the load was seen to move: what was seen
         self._load_fails = 0  # failed load checks in a row
 
@@ -313,13 +313,14 @@ class MultiSensorTracker(PalletTracker):
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""
         p, layer = self.pallet_layer_params, self._layer
-        want = int(math.ceil(p.num_points / max(self._layer_keep, 0.05)))
-        crops = self._crops(source, T_C_P, layer.box_P, self._layer_fractions, want)
         out = []
-        for _, pts in crops:
+        for i in source:  # each sensor draws enough for num_points off the footprint
+            name = i.sensor.name
+            want = int(math.ceil(p.num_points / max(self._layer_keep.get(name, 0.5), 0.05)))
+            ((_, pts),) = self._crops(_Bundle((i,)), T_C_P, layer.box_P, self._layer_fractions, want)
             kept = layer.keep(pts, T_C_P)
             if pts.shape[0]:
-                self._layer_keep = kept.shape[0] / pts.shape[0]
+                self._layer_keep[name] = kept.shape[0] / pts.shape[0]
             out.append(downsample(kept, p.num_points, self._rng))
         return np.concatenate(out) if out else np.empty((0, 3))
 

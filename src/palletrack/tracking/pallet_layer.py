@@ -49,6 +49,9 @@ from .registration import Registration, RegistrationParams
 
 __all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "build_layer", "load_check"]
 
+#: The update crop: the layer reference's footprint grown by this on every side (m).
+_BOX_MARGIN = 0.05
+
 
 @dataclass(frozen=True)
 class PalletLayerParams:
@@ -149,14 +152,15 @@ def build_layer(
     below_top: float,
 ) -> PalletLayer:
     """The layer from the start frame's points of the pallet's top layer (in C0, off the
-    tines); ``noise_sigma`` (m): the start frame's own fit RMSE, for the predicted pitch std."""
-    pts = points_C0[footprint.clear(se3.transform_points(se3.invert(T_C0_P), points_C0))] if points_C0.shape[0] else points_C0
+    tines and off the load's ``footprint``); ``noise_sigma`` (m): the start frame's own fit
+    RMSE, for the predicted pitch std."""
+    pts = points_C0
     if pts.shape[0] < params.min_points:
         return PalletLayer(None, footprint, None, float("nan"), f"only {pts.shape[0]} points of the pallet's own surfaces in view (need {params.min_points})")
     ref = build_reference(pts, T_C0_P, T_C0_fork, registration)
     std = _pitch_std(ref.information, registration.free_indices, noise_sigma)
     lo, hi = ref.bounds()
-    m = 0.05
+    m = _BOX_MARGIN
     lo = np.array([lo[0] - m, lo[1] - m, -below_top])
     hi = np.array([hi[0] + m, hi[1] + m, params.top])
     box = OrientedBox(se3.translation(*((lo + hi) / 2.0)), (hi - lo) / 2.0, "pallet")
