@@ -224,3 +224,26 @@ def test_limit_switch_feels_only_the_top_of_the_tines():
     assert abs(tr.lift_force) < 1.0  # chain slack
     assert not tr.limit_switch and tr.switch_force < 1.0
     env.close()
+
+
+def test_a_leaning_carton_leans_on_its_pallet_as_configured():
+    """``sim.load.carton.lean_*``: the carton, hinged at its near bottom edge, leans back by
+    lean_deg over lean_duration_s from lean_start_s, the pallet under it unmoved by it
+    (the truck holds still)."""
+    env = UnloadEnv(load_config(), "tall-carton-lean", camera=False)
+    env.reset()
+    ph = env.physics
+
+    def lean():  # the carton's pitch relative to the pallet (positive: its far end down)
+        return se3.pitch(se3.invert(ph.T_W_body("pallet")) @ ph.T_W_body("carton"))
+
+    pitches = {}
+    while env.t < 4.6:
+        obs = env.step(ForkCommand.hold(0.0, Phase.LOWERING))
+        for t in (1.9, 3.0, 4.5):
+            if abs(obs.t - t) < 1e-6 or (t not in pitches and obs.t > t):
+                pitches.setdefault(t, math.degrees(lean()))
+    assert abs(pitches[1.9]) < 0.1  # before the ramp: upright (its servo's sag only)
+    assert pitches[3.0] == pytest.approx(-0.5, abs=0.1)  # halfway
+    assert pitches[4.5] == pytest.approx(-1.0, abs=0.1)  # leaned back 1 deg: its far end up
+    env.close()

@@ -9,6 +9,8 @@ speeds against the actuators) are in :mod:`palletrack.config.tree`.
 
 from __future__ import annotations
 
+import math
+
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -155,6 +157,16 @@ class PalletModelConfig(ConfigModel):
 class CartonConfig(ConfigModel):
     size_m: Size3  # x (along the tines), y, z
     mass_kg: float = PosFloat
+    # a carton that leans back on its pallet (about its near bottom edge, its far edge lifting)
+    # by lean_deg, at a constant rate from lean_start_s (simulated time) over lean_duration_s
+    lean_deg: float = Field(default=0.0, ge=-5.0, le=5.0)
+    lean_start_s: float = Field(default=0.0, ge=0.0)
+    lean_duration_s: float = Field(default=1.0, gt=0.0)
+
+    def lean_at(self, t: float) -> float:
+        """The lean (rad) at simulated time ``t``."""
+        f = min(max((t - self.lean_start_s) / self.lean_duration_s, 0.0), 1.0)
+        return math.radians(self.lean_deg) * f
 
 
 class CageConfig(ConfigModel):

@@ -20,6 +20,9 @@ from ..kinematics import CameraIntrinsics, ForkState, make_camera, make_kinemati
 from .layout import GRAVITY, SurfaceLayout, mast_polycoef
 from .suspension import bed_spring
 
+#: The leaning carton's servo stiffness (N m/rad): a 500 kg, 1.0 m deep carton sags 1.2 mrad on it.
+_LEAN_STIFFNESS = 2.0e6
+
 __all__ = ["GROUP_SCENE", "GROUP_TINES", "GROUP_TRUCK", "STEEL_DENSITY", "MjcfBuilder", "mjcf_values", "sensor_site"]
 
 GROUP_SCENE = 0
@@ -223,7 +226,19 @@ class MjcfBuilder:
             self.geom(body, f"pallet_{name}", half, pos=pos, mass=mjcf_values(m), friction=wood, rgba=(0.75, 0.6, 0.4, 1))
 
         load = s.load
-        if load.kind == "carton":
+        if load.kind == "carton" and load.carton.lean_deg != 0.0:
+            # a body of its own, hinged at its near bottom edge and held there by a stiff servo
+            # (the ``carton_lean`` actuator; Physics drives it): a carton that leans on its pallet
+            sx, sy, sz = load.carton.size_m
+            mass = load.carton.mass_kg
+            carton = ET.SubElement(body, "body", name="carton", pos=mjcf_values((-sx / 2, 0.0, 0.0)))
+            inertia_pivot = mass * (sx**2 + sz**2) / 3.0
+            kp = _LEAN_STIFFNESS
+            ET.SubElement(carton, "joint", name="carton_lean", type="hinge", axis="0 1 0", limited="true", range="-0.1 0.1",
+                          damping=mjcf_values(2.0 * math.sqrt(kp * inertia_pivot)))
+            self.geom(carton, "carton", (sx / 2, sy / 2, sz / 2), pos=(sx / 2, 0, sz / 2), mass=mjcf_values(mass),
+                      friction=wood, rgba=(0.8, 0.65, 0.45, 1))
+        elif load.kind == "carton":
             sx, sy, sz = load.carton.size_m
             self.geom(body, "carton", (sx / 2, sy / 2, sz / 2), pos=(0, 0, sz / 2), mass=mjcf_values(load.carton.mass_kg),
                       friction=wood, rgba=(0.8, 0.65, 0.45, 1))
@@ -363,6 +378,10 @@ class MjcfBuilder:
                       gainprm=mjcf_values(ti.kp_nm_per_rad), biastype="affine",
                       biasprm=mjcf_values(0, -ti.kp_nm_per_rad, -ti.kv_nm_s_per_rad),
                       forcerange=mjcf_values(-ti.max_torque_nm, ti.max_torque_nm), ctrlrange=mjcf_values(g.tilt_range))
+        c = self.s.load
+        if c.kind == "carton" and c.carton.lean_deg != 0.0:  # the leaning carton's servo (mjcf.pallet)
+            ET.SubElement(act, "general", name="carton_lean", joint="carton_lean", gainprm=mjcf_values(_LEAN_STIFFNESS),
+                          biastype="affine", biasprm=mjcf_values(0, -_LEAN_STIFFNESS, 0), ctrlrange="-0.1 0.1")
         eq = ET.SubElement(self.root, "equality")
         ET.SubElement(eq, "joint", name="mast_coupling", joint1="inner_mast", joint2="lift",
                       polycoef=mjcf_values(*mast_polycoef(self.kin, 0.0)), solref="0.005 1")

@@ -87,6 +87,11 @@ class Physics:
         self.body = {n: require_id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in bodies}
         self.site = {n: require_id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("rgbd", "fork", "switch_l", "switch_r")}
         self.act = {n: require_id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("drive", "reach", "lift", "tilt")}
+        self._lean = None  # (actuator id, CartonConfig) of a carton that leans on its pallet
+        lean_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "carton_lean")
+        if lean_id >= 0:
+            self._lean = (lean_id, scene.cfg.sim.load.carton)
+            self.body["carton"] = require_id(m, mujoco.mjtObj.mjOBJ_BODY, "carton")
         self._eq = require_id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "mast_coupling")
         self._switch_adr = [
             int(m.sensor_adr[require_id(m, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in ("switch_l", "switch_r")
@@ -193,6 +198,8 @@ class Physics:
         steps are taken one at a time so that the segment switches at the right step.
         """
         m, d = self.model, self.data
+        if self._lean is not None:  # the carton's lean at this chunk's start (a ramp over seconds)
+            d.ctrl[self._lean[0]] = -self._lean[1].lean_at(float(d.time))
         h = self.fork_height()
         reach_per_chunk = abs(d.qvel[self._vadr["lift"]]) * n * self.dt + 0.01
         if abs(h - self._breakpoint) > reach_per_chunk:

@@ -194,3 +194,15 @@ for height in (1.2, 1.5, 1.8):
          "sim.load.kind": "carton", "sim.load.carton.size_m": [1.0, 1.0, height]},
         seed=30 + int(10 * height),
     ))
+# A 1.5 m carton that leans back 1 deg on its pallet while the fork lowers (2-4 s): the fit of
+# pallet and load follows the load; the load check (a sensor that sees the deck beside the
+# load, configs/mast-guard.yaml) stops tracking (docs/tracker.md, "The load check").
+register(Scenario(
+    "tall-carton-lean",
+    "a 1.5 m carton stack (500 kg) that leans back 1 deg on its pallet while the fork lowers, onto a floor inclined "
+    "3 deg 'up'; proposed controller",
+    {**_PAPER_COMMON, "sim.surface.kind": "floor", "sim.surface.direction": "up", "sim.floor.angle_deg": 3.0,
+     "sim.load.kind": "carton", "sim.load.carton.size_m": [1.0, 1.0, 1.5], "sim.load.carton.lean_deg": 1.0,
+     "sim.load.carton.lean_start_s": 2.0, "sim.load.carton.lean_duration_s": 2.0},
+    seed=47,
+))
