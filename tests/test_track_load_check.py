@@ -7,7 +7,6 @@ what the descent says, the load does not ride it rigidly.
 """
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,10 +27,10 @@ from palletrack.synthetic.scene import load_model
 from palletrack.tracking import MultiSensorTracker, SensorFrame, tracker_kwargs
 from palletrack.tracking.pallet_layer import LoadFootprint
 
-from test_track_multi import CHASSIS, MAST
+from test_track_multi import CHASSIS, MAST, PRESETS
 
 #: a depth camera high on the chassis at the pallet's side (configs/mast-guard.yaml)
-GUARD = yaml.safe_load((Path(__file__).resolve().parents[1] / "src/palletrack/configs/mast-guard.yaml").read_text())["sensors"][1]
+GUARD = yaml.safe_load((PRESETS / "mast-guard.yaml").read_text())["sensors"][1]
 LIMIT_DEG = 0.2  # tracker.load_check_min_shift_deg
 
 

@@ -8,18 +8,22 @@ front from below it.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from palletrack.config import load_config
 from palletrack.kinematics import make_kinematics, make_sensors
 from palletrack.synthetic import DepthNoise, make_synthetic_camera, make_synthetic_sensor, pallet_model, sensor_clouds, tall_load_descent
 from palletrack.tracking import MalformedInput, MultiSensorTracker, SensorFrame, TrackerNotStarted, make_multi_tracker, tracker_kwargs
 
-MAST = {"name": "mast", "kind": "depth_camera", "mount": {"link": "inr", "xyz_m": [0.05, 0.0, 2.2], "rpy_deg": [0, 60, 0]}}
-#: on the chassis, right of the pallet and in front of the mast, looking up at the pallet's front
-CHASSIS = {"name": "chassis", "kind": "depth_camera", "mount": {"link": "o", "xyz_m": [0.45, -0.75, 0.40], "rpy_deg": [0, -25, 46]}}
+PRESETS = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs"
+#: the mast camera, and on the chassis right of the pallet in front of the mast, looking up at
+#: the pallet's front, a depth camera (configs/two-sensors.yaml) and a 32-beam LiDAR (mast-lidar.yaml)
+MAST, CHASSIS = yaml.safe_load((PRESETS / "two-sensors.yaml").read_text())["sensors"]
+LIDAR = yaml.safe_load((PRESETS / "mast-lidar.yaml").read_text())["sensors"][1]
 TOL_DEG, TOL_M = 0.10, 0.003  # the tracker's tolerances at simulator noise (docs/tracker.md: sigma 5 mm)
 
 
@@ -122,9 +126,6 @@ def test_frames_from_unknown_or_repeated_sensors_are_refused(rig):
 
 
 #: a 32-beam spinning LiDAR (45 deg vertical field, 0.35 deg steps, 1 cm range noise) on the chassis
-LIDAR = {"name": "lidar", "kind": "lidar", "mount": {"link": "o", "xyz_m": [-0.3, -0.75, 0.40], "rpy_deg": [0, -25, 30]},
-         "lidar": {"vertical_angles_deg": [-22.5 + 45.0 * k / 31 for k in range(32)], "horizontal_resolution_deg": 0.35,
-                   "range_m": [0.3, 60.0], "noise_sigma_m": 0.01, "rate_hz": 10}}
 
 
 def test_mast_camera_and_chassis_lidar_within_tolerance_lidar_alone_never_wrong():

@@ -43,6 +43,7 @@ from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
 from .pallet_layer import LayerFit, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
 from .placement import Placement, measure_placement, nominal_placement
+from .prediction import predict_pallet
 from .reference import build_reference
 from .registration import register
 from .sampling import downsample
@@ -216,8 +217,7 @@ class MultiSensorTracker(PalletTracker):
         the tines and the load's footprint, ``num_points`` per sensor)."""
         p, c = self.pallet_layer_params, self.crop_settings
         footprint = LoadFootprint.of(ref.points_P, p.top, p.cell, p.load_clearance)
-        below = c.below_top if p.below_top is None else p.below_top
-        box_fork = self.kinematics.pallet_box_fork(p.top, below, c.margin)
+        box_fork = self.kinematics.pallet_box_fork(p.top, c.below_top, c.margin)
         T_P_C0 = se3.invert(ref.T_C0_P)
         parts = []
         for i in inputs:
@@ -226,7 +226,7 @@ class MultiSensorTracker(PalletTracker):
             parts.append(downsample(pts, p.num_points, self._rng))
         b = [x for x in self._baselines.values() if math.isfinite(x.rmse)]
         sigma = float(np.median([x.rmse for x in b])) if b else 0.0015
-        return build_layer(np.concatenate(parts), ref.T_C0_P, T_C0_fork, footprint, sigma, self.registration, p, below)
+        return build_layer(np.concatenate(parts), ref.T_C0_P, T_C0_fork, footprint, sigma, self.registration, p, c.below_top)
 
     def _measure_placement(self, frames: Sequence[SensorFrame]) -> Placement:
         """The pallet's placement on the fork from the reference sensor's start image (the
@@ -254,7 +254,7 @@ class MultiSensorTracker(PalletTracker):
         state = _latest(frames).state
         T_C_fork = self.kinematics.T_C_fork(state)
         bundle = _Bundle(self._input(f, T_C_fork, state, prior_T_o_pallet) for f in frames)
-        estimate = self._track(bundle, state, prior_T_o_pallet, t0)
+        estimate = self._check_load(bundle, state, prior_T_o_pallet, self._track(bundle, state, prior_T_o_pallet, t0))
         self._count_load_checks(estimate)
         present = tuple(f.sensor for f in frames)
         absent = [s.name for s in self.sensors if s.name not in present]
@@ -262,7 +262,7 @@ class MultiSensorTracker(PalletTracker):
         if absent:
             missing = f"no frame from {', '.join(absent)}: tracking on {', '.join(present)}"
         reason = estimate.reason if missing is None or estimate.valid else f"{estimate.reason} ({missing})"
-        return replace(estimate, sensors=present, missing=missing, reason=reason)
+        return replace(estimate, sensors=present, missing=missing, reason=reason, elapsed_s=time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ internals
     def _judge(self, reg, state, T_C_fork, T_C_P_pred) -> TrackingEstimate:
@@ -274,18 +274,21 @@ class MultiSensorTracker(PalletTracker):
             return estimate
         return TrackingEstimate.invalid(f"too imprecise: {why}", integrity=estimate.integrity, **_numbers(estimate))
 
-    def _attempt(self, source, state, T_C_fork, T_C_P_pred, T_C_P_guess) -> TrackingEstimate:
-        estimate = super()._attempt(source, state, T_C_fork, T_C_P_pred, T_C_P_guess)
+    def _check_load(self, bundle: "_Bundle", state: ForkState, prior: np.ndarray | None, estimate: TrackingEstimate) -> TrackingEstimate:
+        """The load check on the estimate ``_track`` chose (once per update, after the guesses):
+        the pallet layer registered from that fit, and the load's verdict added."""
         layer, p = self._layer, self.pallet_layer_params
-        reg = self._last_registration  # the joint fit
-        if layer is None or not isinstance(source, _Bundle) or reg is None:
+        reg = self._last_registration  # the fit behind ``estimate``
+        if layer is None or reg is None:
             return estimate
         failed = {c.name for c in estimate.integrity.checks if c.failed}
         if not (estimate.valid or (estimate.reason or "").startswith("integrity check failed") and failed <= {"parts"}):
             return estimate  # no fit to judge (or one already off the surfaces)
         if layer.reference is None:
             return _with_check(estimate, load_check(None, p, layer.reason))
-        measured = self._measure_layer(source, reg.T_C_P)
+        ref = self.reference
+        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, self.kinematics.T_C_fork(state), self.kinematics.T_o_rgbd(state), prior)
+        measured = self._measure_layer(bundle, reg.T_C_P)
         fit = None
         if measured.shape[0] >= p.min_points:
             fit = LayerFit.of(register(layer.reference, measured, reg.T_C_P, self.registration, T_C_P_pred), reg.T_C_P,

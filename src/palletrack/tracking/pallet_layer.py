@@ -55,10 +55,10 @@ _BOX_MARGIN = 0.05
 
 @dataclass(frozen=True)
 class PalletLayerParams:
-    """Settings of the pallet-layer fit (metres, radians); ``enabled=False`` skips it.
-    ``below_top``: how far under the deck's top the layer reaches (None: the tracker's
-    ``crop_below_top``). ``latch_after``: this many failed load checks in a row and the
-    load counts as moved: from then on an estimate the layer cannot check is invalid."""
+    """Settings of the pallet-layer fit (metres, radians); ``enabled=False`` skips it. The
+    layer reaches the tracker's ``crop_below_top`` under the deck's top. ``latch_after``:
+    this many failed load checks in a row and the load counts as moved: from then on an
+    estimate the layer cannot check is invalid."""
 
     enabled: bool = True
     num_points: int = 3000
@@ -70,7 +70,6 @@ class PalletLayerParams:
     sigmas: float = 25.0
     latch_after: int = 2
     min_points: int = 300
-    below_top: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.num_points >= self.min_points >= 10):
