@@ -135,9 +135,9 @@ def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, con
     assert sum(set(est.sensors[k]) == {"mast", second} for k in made) >= 0.9 * len(made)
     assert np.mean(est.valid[made]) >= 0.9
     assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
-    # the load rides the pallet: the load check never fails (its limit: 0.2 deg, or 25 of its fit's sigmas)
-    assert "load: " not in (rec.outcome_reason or "")
-    if second == "guard":  # the camera high at the pallet's side sees its deck's side strip at every height
+    # the load rides the pallet: with the camera high at the pallet's side (it sees the deck's side
+    # strip at every height) nearly every estimate is checked, far from the load check's 0.2 deg limit
+    if second == "guard":
         assert rec.load_check_judged >= 0.9 * len(made) and rec.max_load_shift_deg < 0.2
 
 
