@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 import signal
 import time
 
@@ -258,3 +259,32 @@ def test_receive_stamps_never_drag(tmp_path):
         assert (rc, res["outcome"]) in ((0, "completed"), (1, "halted")), pair.logs()
     finally:
         pair.close()
+
+
+#: the mast camera and a depth camera high on the chassis (issue 14's load check), both processes
+MAST_GUARD = ["--config", str(Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "mast-guard.yaml")]
+
+
+@pytest.mark.slow
+def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch):
+    """tall-carton-lean (a 1.5 m carton leaning back 1 deg during the descent) with the guard
+    camera's frames on their own topic: ``run`` bundles them with the mast camera's, the load
+    check halts the descent, the fork never withdraws (the simulator's truth)."""
+    pair = launch("tall-carton-lean", truck_args=MAST_GUARD, run_args=MAST_GUARD)
+    assert pair.run.wait(120) == 1, pair.logs()  # halted
+    assert pair.truck.wait(60) == 0, pair.logs()
+    res, summary = pair.results(), pair.run_summary()
+    why = (res["halt_reason"], summary, pair.logs())
+    assert res["outcome"] == "halted" and res["drag_mm"] == 0.0 and res["episode"]["truck_travel_m"] == 0.0, why
+    assert "load" in summary["reason"] and "moved on the pallet" in summary["reason"], why
+    assert set(res["truck_sim"]["sensors"]) == {"mast", "guard"}, why
+    assert summary["tracking"]["load_check_judged"] >= 3, why  # the guard camera's frames were there
+
+
+@pytest.mark.slow
+@opt_in
+def test_two_cameras_over_the_link_unload_a_tall_load(launch):
+    pair = launch("tall-carton-1.2", truck_args=MAST_GUARD, run_args=MAST_GUARD)
+    _assert_completed(pair)
+    t = pair.run_summary()["tracking"]
+    assert t["estimates"] > 50 and t["load_check_judged"] >= 0.9 * t["estimates"], t  # both cameras, nearly always

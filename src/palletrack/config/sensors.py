@@ -26,7 +26,10 @@ from pydantic import Field, field_validator, model_validator
 from .base import ConfigModel, SensorRange
 from .core import CameraConfig
 
-__all__ = ["LINKS", "SensorMountConfig", "LidarConfig", "SensorConfig", "configured_sensors", "DEFAULT_SENSOR"]
+__all__ = [
+    "LINKS", "SensorMountConfig", "LidarConfig", "SensorConfig", "configured_sensors", "DEFAULT_SENSOR", "info_topic_beside",
+    "sensor_topics",
+]
 
 #: The links a sensor can be mounted on.
 LINKS = ("o", "inr", "tilt")
@@ -80,6 +83,9 @@ class SensorConfig(ConfigModel):
     mount: SensorMountConfig
     camera: CameraConfig | None = None  # depth_camera: intrinsics (None: the top-level camera:)
     lidar: LidarConfig | None = None  # lidar: the beam pattern (required)
+    # on the truck (``palletrack run`` / ``truck-sim``): the depth image's topic over zenoh, its
+    # camera info beside it (None: the first sensor link.image_topic, the others /<name>/depth/image_raw)
+    topic: str | None = Field(default=None, pattern=r"^/[A-Za-z0-9_/]*[A-Za-z0-9_]$")
 
     @model_validator(mode="after")
     def _kind(self) -> "SensorConfig":
@@ -98,7 +104,42 @@ def sensor_problems(sensors: tuple[SensorConfig, ...]) -> list[str]:
     names = [s.name for s in sensors]
     for name in sorted({n for n in names if names.count(n) > 1}):
         problems.append(f"sensors: duplicate sensor name {name!r} (each sensor needs its own name)")
+    topics = [s.topic for s in sensors if s.topic is not None]
+    for topic in sorted({t for t in topics if topics.count(t) > 1}):
+        problems.append(f"sensors: two sensors on topic {topic!r} (sensors.topic: each sensor needs its own)")
     return problems
+
+
+def info_topic_beside(image_topic: str) -> str:
+    """The camera-info topic beside an image topic: ``/a/depth/image_raw`` -> ``/a/depth/camera_info``."""
+    head, _, _ = image_topic.rstrip("/").rpartition("/")
+    return f"{head}/camera_info"
+
+
+def sensor_topics(cfg) -> dict[str, tuple[str, str]]:
+    """Each sensor's (image topic, camera-info topic) on the truck's link, by name, in
+    ``sensors:`` order: its ``topic`` and the info beside it, or by default the first (or
+    only) sensor ``link.image_topic`` / ``link.info_topic`` and every other
+    ``/<name>/depth/image_raw`` / ``/<name>/depth/camera_info``. Raises ``ValueError`` when
+    two sensors end up on one topic."""
+    out: dict[str, tuple[str, str]] = {}
+    for k, s in enumerate(configured_sensors(cfg)):
+        if s.topic is not None:
+            image = s.topic
+            info = cfg.link.info_topic if k == 0 and image == cfg.link.image_topic else info_topic_beside(image)
+        elif k == 0:
+            image, info = cfg.link.image_topic, cfg.link.info_topic
+        else:
+            image = f"/{s.name}/depth/image_raw"
+            info = info_topic_beside(image)
+        out[s.name] = (image, info)
+    seen: dict[str, str] = {}
+    for name, pair in out.items():
+        for topic in pair:
+            if topic in seen:
+                raise ValueError(f"sensors: {seen[topic]!r} and {name!r} both on topic {topic!r} (set sensors.topic)")
+            seen[topic] = name
+    return out
 
 
 def configured_sensors(cfg) -> tuple[SensorConfig, ...]:

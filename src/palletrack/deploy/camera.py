@@ -30,6 +30,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ..config.sensors import info_topic_beside
 from ..kinematics import CameraIntrinsics, distortion
 from ..tracking import Frame
 from .errors import SetupError
@@ -43,6 +44,7 @@ __all__ = [
     "ZenohDepthSource",
     "AzureKinectSource",
     "check_intrinsics",
+    "info_topic_beside",
     "parse_camera_spec",
 ]
 
@@ -179,12 +181,14 @@ class ZenohDepthSource:
         clock: Callable[[], float],
         stamp: str = "receive",
         clock_offset: ClockOffset | None = None,
+        sensor: str | None = None,
     ):
         if stamp not in ("receive", "truck"):
             raise ValueError(f"frame stamp {stamp!r}: expected 'receive' or 'truck'")
         if stamp == "truck" and clock_offset is None:
             raise ValueError("stamp='truck' needs the ClockOffset estimated from the truck's states")
         self.name = image_topic
+        self.sensor = sensor or image_topic  # the frames' sensor name (several sensors: the config's)
         self.image_key = topic_key(domain_id, image_topic, IMAGE_TYPE)
         self.info_key = topic_key(domain_id, info_topic, CAMERA_INFO_TYPE)
         self.expected = expected
@@ -245,7 +249,7 @@ class ZenohDepthSource:
             if stamp is None:
                 c.unstamped += 1
                 return
-        frame = Frame(points_C=points_C, stamp=stamp, sensor=self.name, seq=c.received)
+        frame = Frame(points_C=points_C, stamp=stamp, sensor=self.sensor, seq=c.received)
         with self._lock:
             if self._newest is not None:
                 c.superseded += 1
@@ -334,9 +338,3 @@ def parse_camera_spec(spec: str, default_topic: str) -> tuple[str, str | None]:
     if kind == "azure-kinect" and not sep:
         return "azure-kinect", None
     raise SetupError(f"camera source {spec!r}: expected zenoh, zenoh:/TOPIC or azure-kinect")
-
-
-def info_topic_beside(image_topic: str) -> str:
-    """The camera-info topic beside an image topic: ``/a/depth/image_raw`` -> ``/a/depth/camera_info``."""
-    head, _, _ = image_topic.rstrip("/").rpartition("/")
-    return f"{head}/camera_info"

@@ -55,19 +55,18 @@ class LinkedTruck:
     ``step`` paces to the clock, sends the state, takes the commands, and returns what the
     truck applies (phase: the remote controller's as last received)."""
 
-    def __init__(self, env, link: CommandLink, clock: ScaledClock, camera: CameraPublisher | None,
+    def __init__(self, env, link: CommandLink, clock: ScaledClock, cameras: list[CameraPublisher],
                  opts: TruckSimOptions, log: Callable[[str], None]):
         self.env = env
         self.link = link
         self.clock = clock
-        self.camera = camera
+        self.cameras = cameras  # each captured at its own rate, first at t = 0
         self.opts = opts
         self.log = log
         self.stats = LinkStats()
         self.events: list[tuple[float, str]] = []
         self.t0: float | None = None  # clock time of sim t = 0
-        self.cam_period = 1.0 / env.cfg.camera.rate_hz
-        self._next_cam = 0.0
+        self._next_cam = [0.0] * len(cameras)
         self._phase = Phase.IDLE
         self._holding_for_watchdog = False
         self.reason: str | None = None
@@ -105,9 +104,10 @@ class LinkedTruck:
                              f"(limit {opts.max_lag_s * 1000:.0f} ms)")
         if state is not None and link.send_state(state) is not None:
             self.stats.states_sent += 1
-        if self.camera is not None and t + 1e-9 >= self._next_cam:
-            self.camera.capture(self.env.physics.data, clock.ns())
-            self._next_cam += self.cam_period
+        for k, camera in enumerate(self.cameras):
+            if t + 1e-9 >= self._next_cam[k]:
+                camera.capture(self.env.physics.data, clock.ns())
+                self._next_cam[k] += camera.period
         cmd = link.poll()
         sp = link.setpoint(self.env.physics.tilt())
         wd = link.watchdog

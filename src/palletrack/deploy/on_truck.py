@@ -20,6 +20,7 @@ match the config); 128 + signal number after SIGINT/SIGTERM.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sys
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from ..config import Config
 from ..control import ForkCommand, Phase, ThreadedRunner, make_controller
 from ..kinematics import make_camera, make_kinematics
 from ..link import TruckLink, TruckStatus, parse_address, to_fork_state
-from ..tracking import make_tracker
+from ..tracking import make_multi_tracker, make_tracker
 from .camera import CameraMismatch, ClockOffset, DepthSource, parse_camera_spec
 from .clock import LOOP_NICE, ScaledClock, raise_loop_priority
 from .errors import SetupError
@@ -81,23 +82,36 @@ def _status_text(status: TruckStatus) -> str:
 
 
 def open_source(cfg: Config, opts: RunOptions, clock: ScaledClock, offset: ClockOffset):
-    """The camera source ``opts.camera`` and what has to be closed with it."""
+    """The camera source ``opts.camera`` (with ``sensors:`` listed, every sensor's, bundled:
+    :mod:`.sensor_sources`) and what has to be closed with it."""
     kind, topic = parse_camera_spec(opts.camera, cfg.link.image_topic)
     expected = make_camera(cfg)
-    if kind == "azure-kinect":
+    if kind == "azure-kinect" and not cfg.sensors:
         from .camera import AzureKinectSource
 
         return AzureKinectSource(expected, clock.now, fps=cfg.camera.rate_hz), None
     from .camera import ZenohDepthSource, info_topic_beside
     from .zenoh_io import open_session
 
+    def zenoh_source(session, image, info, intrinsics, sensor=None):
+        return ZenohDepthSource(session, image, info, cfg.link.domain_id, intrinsics, clock.now, stamp=opts.stamp,
+                                clock_offset=offset, sensor=sensor)
+
+    if cfg.sensors:
+        from .sensor_sources import check_sensor_sources, open_sensor_sources
+
+        check_sensor_sources(cfg, opts.camera, opts.record is not None)  # before connecting
     host, _ = parse_address(opts.truck)
     connect = opts.zenoh_connect or [f"tcp/{host}:{cfg.link.zenoh_port}"]
-    info = cfg.link.info_topic if topic == cfg.link.image_topic else info_topic_beside(topic)
     session = open_session(connect=connect)
-    src = ZenohDepthSource(session, topic, info, cfg.link.domain_id, expected, clock.now, stamp=opts.stamp,
-                           clock_offset=offset)
-    return src, session
+    if cfg.sensors:
+        try:
+            return open_sensor_sources(cfg, session, zenoh_source, clock.now), session
+        except BaseException:
+            session.close()
+            raise
+    info = cfg.link.info_topic if topic == cfg.link.image_topic else info_topic_beside(topic)
+    return zenoh_source(session, topic, info, expected), session
 
 
 def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | None = None) -> int:
@@ -124,7 +138,7 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
             runner = ProcessRunner(cfg, clock=clock.now)
             tracker = runner.tracker
         else:
-            tracker = make_tracker(cfg)
+            tracker = make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
             runner = ThreadedRunner(tracker, clock=clock.now)
         kin = make_kinematics(cfg)
         ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=kin, runner=runner)
@@ -205,12 +219,34 @@ def _close_recorder(recorder, log) -> None:
         log(str(exc))
 
 
+class _EstimateCounts:
+    """The estimates the controller received over the run (the ``tracking`` part of the
+    summary): how many, how many invalid, and where the load check judged them."""
+
+    def __init__(self):
+        self.estimates = self.invalid = self.load_judged = 0
+        self.max_load_shift = 0.0
+
+    def add(self, info) -> None:
+        for e in info.estimates if info is not None else ():
+            self.estimates += 1
+            self.invalid += not e.valid
+            if math.isfinite(e.load_shift):
+                self.load_judged += 1
+                self.max_load_shift = max(self.max_load_shift, abs(e.load_shift))
+
+    def summary(self) -> dict:
+        return {"estimates": self.estimates, "invalid": self.invalid, "load_check_judged": self.load_judged,
+                "max_load_shift_deg": round(math.degrees(self.max_load_shift), 3) if self.load_judged else None}
+
+
 def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clock: ScaledClock,
              opts: RunOptions, signals: _Signals, log, recorder=None) -> int:
     # the workers (tracking, zenoh's decoding) exist by now and keep the normal priority
     if not raise_loop_priority():
         log(f"could not raise the control loop's priority (nice {LOOP_NICE}): it runs at normal priority")
     periods, compute = [], []
+    counts = _EstimateCounts()
     n_events = 0
     first_pair = None  # (sender, receive) of the first state, to check the clocks' rates agree
     rate_checked = False
@@ -255,6 +291,7 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
             cmd = ctl.halt(now, halt_reason)
         else:
             cmd = ctl.step(now, state, frame)
+            counts.add(ctl.last_info)
         link.send_command(cmd)
         if recorder is not None:
             recorder.tick(now, [to_fork_state(m, rx) for m, rx in arrived], frame, cmd)
@@ -278,6 +315,7 @@ def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clo
         "states_lost": link.receiver.lost,
         "camera": source.stats(),
         "tracking_dropped": ctl.runner.dropped if ctl.runner is not None else 0,
+        "tracking": counts.summary(),
         "period_ms": _stats(periods),
         "step_ms": _stats(compute),
         "clock_offset_s": offset.offset,

@@ -12,7 +12,7 @@ import numpy as np
 from .clock import ScaledClock
 from .ros_msgs import CAMERA_INFO_TYPE, IMAGE_TYPE, CameraInfo, Stamp, depth_image, encode_camera_info, encode_image, topic_key
 
-__all__ = ["CameraPublisher"]
+__all__ = ["CameraPublisher", "make_publishers"]
 
 
 class CameraPublisher:
@@ -23,7 +23,8 @@ class CameraPublisher:
     still busy with the previous frame, the frame is skipped and counted."""
 
     def __init__(self, model, intrinsics, cam_cfg, seed: int, session, domain_id: int, image_topic: str,
-                 info_topic: str, encoding: str, clock: ScaledClock, frame_id: str = "camera_depth_optical_frame"):
+                 info_topic: str, encoding: str, clock: ScaledClock, frame_id: str = "camera_depth_optical_frame",
+                 camera: str = "rgbd", sensor: str = "camera", rate_hz: float = 5.0, stream: int = 0):
         import mujoco
 
         from ..sim import DepthCamera
@@ -34,12 +35,15 @@ class CameraPublisher:
         self.encoding = encoding
         self.frame_id = frame_id
         self.clock = clock
+        self.sensor = sensor  # the configured sensor's name (the MJCF camera ``camera``)
+        self.image_topic = image_topic
+        self.period = 1.0 / rate_hz
         self._snap = mujoco.MjData(model)
         self._pub_image = session.declare_publisher(topic_key(domain_id, image_topic, IMAGE_TYPE))
         self._pub_info = session.declare_publisher(topic_key(domain_id, info_topic, CAMERA_INFO_TYPE))
         i = intrinsics
         self._info = (i.height, i.width, (i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0))
-        self._rng = np.random.default_rng([seed, 7])
+        self._rng = np.random.default_rng([seed, 7] + ([stream] if stream else []))  # stream: the sensor's index
         self._cv = threading.Condition()
         self._job: int | None = None
         self._closed = False
@@ -52,8 +56,9 @@ class CameraPublisher:
         self._ready = threading.Event()
         make = lambda: DepthCamera(model, self._snap, intrinsics, backend=cam_cfg.backend,  # noqa: E731
                                    noise_sigma_m=cam_cfg.noise_sigma_m, noise_sigma_fraction=cam_cfg.noise_sigma_fraction,
-                                   invalid_fraction=cam_cfg.invalid_fraction, raycast_threads=cam_cfg.raycast_threads)
-        self._thread = threading.Thread(target=self._work, args=(make,), name="truck-sim-camera", daemon=True)
+                                   invalid_fraction=cam_cfg.invalid_fraction, raycast_threads=cam_cfg.raycast_threads,
+                                   name=camera)
+        self._thread = threading.Thread(target=self._work, args=(make,), name=f"truck-sim-{sensor}", daemon=True)
         self._thread.start()
         self._ready.wait()
         if self._error is not None:
@@ -114,3 +119,36 @@ class CameraPublisher:
         self._pub_image.undeclare()
         self._pub_info.undeclare()
 
+
+
+def make_publishers(env, session, encoding: str, clock: ScaledClock) -> list[CameraPublisher]:
+    """A publisher per depth camera of the environment's config: the mast camera alone on
+    ``link.image_topic``, or every sensor of ``sensors:`` on its topic (its MJCF camera,
+    intrinsics and rate; :func:`~palletrack.config.sensors.sensor_topics`). A LiDAR is
+    refused (``ValueError``): no PointCloud2 publisher yet."""
+    cfg = env.cfg
+    lidars = [s.name for s in cfg.sensors if s.kind == "lidar"]
+    if lidars:
+        raise ValueError(f"sensors {', '.join(lidars)}: truck-sim cannot publish a LiDAR yet (no PointCloud2); "
+                         "list depth cameras only")
+    from ..config.sensors import sensor_topics
+    from ..kinematics import make_sensors
+    from ..sim.mjcf import sensor_site
+
+    physics, sim_cam, link = env.physics, cfg.sim.camera, cfg.link
+    if not cfg.sensors:
+        return [CameraPublisher(physics.model, env.intrinsics, sim_cam, env.seed, session, link.domain_id, link.image_topic,
+                                link.info_topic, encoding, clock, rate_hz=cfg.camera.rate_hz)]
+    topics = sensor_topics(cfg)
+    out: list[CameraPublisher] = []
+    try:
+        for k, s in enumerate(make_sensors(cfg)):
+            image, info = topics[s.name]
+            out.append(CameraPublisher(physics.model, s.camera, sim_cam, env.seed, session, link.domain_id, image, info,
+                                       encoding, clock, frame_id=f"{s.name}_depth_optical_frame",
+                                       camera=sensor_site(s.name), sensor=s.name, rate_hz=s.rate_hz, stream=k))
+    except BaseException:
+        for p in out:
+            p.close()
+        raise
+    return out

@@ -5,8 +5,9 @@ GIL with the 50 Hz loop: numpy and ``small_gicp`` hold it for tens of millisecon
 and at load 6 the loop's command period reached 108 ms (``bench/link.py --track-hz 30``,
 docs/deploy.md). :class:`ProcessRunner` has the same contract (one job at a time, a single
 waiting slot that a newer frame replaces, results picked up by ``poll``) with the tracker in
-a process started with ``spawn``: each frame is copied into a shared-memory slot, the job's
-small parts (kind, fork state, prior) go over a pipe, and the estimate comes back on it. A
+a process started with ``spawn``: each frame is copied into a shared-memory slot (one per
+sensor: with several sensors the other sensors' frames of the job too), the job's small parts
+(kind, fork states, prior) go over a pipe, and the estimate comes back on it. A
 thread of the loop's process waits on the pipe (releasing the GIL) and does the job's
 ``extra`` work (fast mode's surface measurement) when the result is in.
 
@@ -30,6 +31,7 @@ import numpy as np
 
 from ..control.tracking_runner import TrackingJob, TrackingResult, run_job, supersede
 from ..tracking.frame import Frame
+from ..tracking.sensor_input import SensorFrame
 
 __all__ = ["ProcessRunner", "start_deaf_to_ctrl_c"]
 
@@ -51,26 +53,34 @@ def start_deaf_to_ctrl_c(proc: mp.Process) -> None:
         signal.signal(signal.SIGINT, old)
 
 
+def _tracker(cfg):
+    """The config's tracker: every sensor of ``sensors:``, or the mast camera alone."""
+    from ..tracking import make_multi_tracker, make_tracker
+
+    return make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
+
+
 def _worker(conn, cfg) -> None:
-    """The tracking process: jobs in (the frame in shared memory), results out."""
-    from ..tracking import make_tracker
-
-
-    tracker = make_tracker(cfg)
+    """The tracking process: jobs in (the frames in shared memory), results out."""
+    tracker = _tracker(cfg)
     started = False
     slots: dict[str, shared_memory.SharedMemory] = {}
+
+    def points(name, shape, dtype):
+        if name not in slots:  # spawn shares the parent's resource tracker: the parent unlinks it
+            slots[name] = shared_memory.SharedMemory(name=name)
+        return np.ndarray(shape, dtype=dtype, buffer=slots[name].buf)
+
     conn.send(("ready",))
     try:
         while True:
             msg = conn.recv()
             if msg is None:
                 return
-            name, shape, dtype, points, stamp, sensor, seq, kind, state, prior = msg
-            if points is None:
-                if name not in slots:  # spawn shares the parent's resource tracker: the parent unlinks it
-                    slots[name] = shared_memory.SharedMemory(name=name)
-                points = np.ndarray(shape, dtype=dtype, buffer=slots[name].buf)
-            job = TrackingJob(Frame(points, stamp, sensor, seq), state, kind, prior)
+            (name, shape, dtype, stamp, sensor, seq), others, kind, state, prior = msg
+            others = tuple(SensorFrame(o_sensor, points(o_name, o_shape, o_dtype), o_state, o_stamp)
+                           for o_name, o_shape, o_dtype, o_stamp, o_sensor, o_state in others)
+            job = TrackingJob(Frame(points(name, shape, dtype), stamp, sensor, seq), state, kind, prior, others=others)
             try:
                 est, err, started, compute, _, start_result = run_job(tracker, job, started)
             except BaseException:
@@ -87,9 +97,7 @@ class ProcessRunner:
     ``cfg`` in a spawn-started process; ``clock`` is the controller's monotonic clock."""
 
     def __init__(self, cfg, clock: Callable[[], float] = time.monotonic, start_timeout_s: float = 60.0):
-        from ..tracking import make_tracker
-
-        self.tracker = make_tracker(cfg)
+        self.tracker = _tracker(cfg)
         self.clock = clock
         self.dropped = 0
         self._cv = threading.Condition()
@@ -98,7 +106,7 @@ class ProcessRunner:
         self._done: list[TrackingResult] = []
         self._error: str | None = None
         self._closed = False
-        self._shm: shared_memory.SharedMemory | None = None
+        self._shm: dict[str, shared_memory.SharedMemory] = {}  # a slot per sensor
         self._conn, child = mp.Pipe()
         self._proc = mp.get_context("spawn").Process(target=_worker, args=(child, cfg), name="palletrack-tracking",
                                                      daemon=True)
@@ -139,24 +147,30 @@ class ProcessRunner:
             self._proc.kill()
         self._thread.join(timeout=5.0)
         self._conn.close()
-        if self._shm is not None:
-            self._shm.close()
-            self._shm.unlink()
-            self._shm = None
+        for shm in self._shm.values():
+            shm.close()
+            shm.unlink()
+        self._shm.clear()
 
     # --- with self._cv held ------------------------------------------------------------
+    def _slot(self, sensor: str, points: np.ndarray) -> tuple[str, tuple, str]:
+        """``points`` copied into the sensor's shared-memory slot: (slot name, shape, dtype)."""
+        pts = np.ascontiguousarray(points)
+        shm = self._shm.get(sensor)
+        if shm is None or shm.size < pts.nbytes:
+            if shm is not None:
+                shm.close()
+                shm.unlink()
+            shm = self._shm[sensor] = shared_memory.SharedMemory(create=True, size=max(pts.nbytes, 1))
+        np.ndarray(pts.shape, dtype=pts.dtype, buffer=shm.buf)[...] = pts
+        return shm.name, pts.shape, pts.dtype.str
+
     def _send(self, job: TrackingJob) -> None:
-        pts = np.ascontiguousarray(job.frame.points_C)
-        if self._shm is None or self._shm.size < pts.nbytes:
-            if self._shm is not None:
-                self._shm.close()
-                self._shm.unlink()
-            self._shm = shared_memory.SharedMemory(create=True, size=max(pts.nbytes, 1))
-        np.ndarray(pts.shape, dtype=pts.dtype, buffer=self._shm.buf)[...] = pts
         f = job.frame
+        main = (*self._slot(f.sensor, f.points_C), f.stamp, f.sensor, f.seq)
+        others = [(*self._slot(o.sensor, o.points), o.stamp, o.sensor, o.state) for o in job.others]
         self._busy = job
-        self._conn.send((self._shm.name, pts.shape, pts.dtype.str, None, f.stamp, f.sensor, f.seq, job.kind, job.state,
-                         job.prior_T_o_pallet))
+        self._conn.send((main, others, job.kind, job.state, job.prior_T_o_pallet))
 
     # --- the result thread -------------------------------------------------------------
     def _receive(self) -> None:

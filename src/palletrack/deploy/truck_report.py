@@ -28,8 +28,20 @@ def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)) * 1000.0, 2) if values else None
 
 
-def link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher, clock: ScaledClock, log_ep,
+def _camera_report(camera: CameraPublisher, opts: TruckSimOptions) -> dict:
+    return {
+        "published": camera.published,
+        "skipped_busy": camera.skipped,
+        "latency_ms": {"median": _pct(camera.latency_s, 50), "p99": _pct(camera.latency_s, 99),
+                       "max": _pct(camera.latency_s, 100)},
+        "encoding": opts.depth_encoding,
+    }
+
+
+def link_report(truck: LinkedTruck, link: CommandLink, cameras: list[CameraPublisher], clock: ScaledClock, log_ep,
                 opts: TruckSimOptions) -> dict:
+    """``camera``: the first (reference) camera's publishing; ``sensors``: every camera's
+    by sensor name (with ``sensors:`` listed; else empty)."""
     lags, work = truck.stats.lags_s, truck.stats.work_s
     for trip in truck.stats.trips:
         trip.settle(log_ep)
@@ -58,13 +70,8 @@ def link_report(truck: LinkedTruck, link: CommandLink, camera: CameraPublisher, 
         # how far the truck truly moved over the episode (max - min of the simulator's truth)
         "truth_range": {f"{k}_{u}": float(np.ptp(log_ep.truth[k])) if len(log_ep.t) else 0.0
                         for k, u in (("fork_height", "m"), ("tilt", "rad"), ("chassis_x", "m"))},
-        "camera": {
-            "published": camera.published,
-            "skipped_busy": camera.skipped,
-            "latency_ms": {"median": _pct(camera.latency_s, 50), "p99": _pct(camera.latency_s, 99),
-                           "max": _pct(camera.latency_s, 100)},
-            "encoding": opts.depth_encoding,
-        },
+        "camera": _camera_report(cameras[0], opts),
+        "sensors": {c.sensor: _camera_report(c, opts) for c in cameras} if truck.env.cfg.sensors else {},
     }
 
 

@@ -10,7 +10,9 @@ clock reaches its simulated time; in it the truck
    stop flag, DONE/HALTED) to the simulated hydraulics;
 3. at the camera's instants, copies the physics state and hands it to a worker thread that
    renders the depth image and publishes it over zenoh (:class:`CameraPublisher`), so the
-   rendering (~100 ms here under load) never holds up the 50 Hz loop.
+   rendering (~100 ms here under load) never holds up the 50 Hz loop; with ``sensors:``
+   listed, every depth camera of the list at its own rate on its own topic
+   (:func:`~palletrack.deploy.sim_camera.make_publishers`; a LiDAR is refused).
 
 The episode is :func:`palletrack.sim.run_episode`'s, with :class:`LinkedTruck` in the
 controller's seat: it ends when the controller reports DONE or HALTED over the link, when
@@ -43,7 +45,7 @@ from ..link import CommandLink, parse_address
 from .clock import ScaledClock
 from .errors import SetupError
 from .linked_truck import LinkedTruck
-from .sim_camera import CameraPublisher
+from .sim_camera import CameraPublisher, make_publishers
 from .truck_report import link_report, measure_speed
 
 __all__ = ["TruckSimOptions", "TruckSimResult", "run_truck_sim", "measure_speed", "EXIT_BEHIND"]
@@ -76,9 +78,16 @@ class TruckSimResult:
 
 def _check_faults(cfg: Config) -> None:
     f = cfg.sim.faults
+    problems = []
     if f.camera_dropout_s is not None or f.camera_freeze_s is not None or f.camera_latency_s != 0.0:
-        raise ConfigError(["sim.faults.camera_*: truck-sim publishes its own camera frames and does not apply "
-                           "them; leave them unset (inject faults between the processes instead)"])
+        problems.append("sim.faults.camera_*: truck-sim publishes its own camera frames and does not apply "
+                        "them; leave them unset (inject faults between the processes instead)")
+    timed = sorted(n for n, s in f.sensors.items() if s.dropout_s is not None or s.freeze_s is not None)
+    if timed:  # a mount error (xyz_error_m, rpy_error_deg) is in the scene: that one applies
+        problems.append(f"sim.faults.sensors.{{{', '.join(timed)}}}.dropout_s/freeze_s: truck-sim does not apply "
+                        "them; leave them unset (inject faults between the processes instead)")
+    if problems:
+        raise ConfigError(problems)
 
 
 def run_truck_sim(cfg: Config, scenario: str, opts: TruckSimOptions, overrides=(),
@@ -109,26 +118,29 @@ def run_truck_sim(cfg: Config, scenario: str, opts: TruckSimOptions, overrides=(
     except ZENOH_ERRORS as exc:
         link.close()
         raise SetupError(f"zenoh cannot listen on {', '.join(listen)}: {exc}") from None
-    camera = None
+    cameras: list[CameraPublisher] = []
     try:
-        camera = CameraPublisher(env.physics.model, env.intrinsics, cfg.sim.camera, env.seed, session,
-                                 cfg.link.domain_id, cfg.link.image_topic, cfg.link.info_topic,
-                                 opts.depth_encoding, clock)
+        try:
+            cameras = make_publishers(env, session, opts.depth_encoding, clock)
+        except ValueError as exc:  # a LiDAR in sensors:
+            raise SetupError(str(exc)) from None
+        shown = ", ".join(f"{c.sensor} {c.intrinsics.width}x{c.intrinsics.height} at {1 / c.period:g} Hz on {c.image_topic}"
+                          for c in cameras)
         log(f"{scenario}: link on udp/{link.address[0]}:{link.address[1]} (watchdog {timeout * 1000:.0f} ms), "
-            f"camera {cfg.camera.width_px}x{cfg.camera.height_px} {opts.depth_encoding} at {cfg.camera.rate_hz:g} Hz "
-            f"on zenoh {', '.join(listen)} ({camera.backend}), "
+            f"{'camera' if len(cameras) == 1 else 'cameras'} {shown} ({opts.depth_encoding}) "
+            f"on zenoh {', '.join(listen)} ({cameras[0].backend}), "
             f"{'real time' if opts.rate_factor == 1 else f'slow motion x{opts.rate_factor:g}'}")
-        truck = LinkedTruck(env, link, clock, camera, opts, log)
+        truck = LinkedTruck(env, link, clock, cameras, opts, log)
         wall0 = time.perf_counter()
         log_ep = run_episode(env, truck, opts.connect_timeout_s + sc.max_duration_s, tail_s=opts.settle_s)
         wall = time.perf_counter() - wall0
     finally:
-        if camera is not None:
+        for camera in cameras:
             camera.close()
         link.close()
         session.close()
         env.close()
-    log_ep.camera_backend, log_ep.camera_fallback_reason = camera.backend, camera.fallback_reason
+    log_ep.camera_backend, log_ep.camera_fallback_reason = cameras[0].backend, cameras[0].fallback_reason
     n = len(log_ep.t)
     nan = np.full(n, np.nan)
     no_estimates = EstimateLog(t=log_ep.t, relative_tilt=nan, height_offset=nan, valid=nan, elapsed_s=nan)
@@ -137,7 +149,7 @@ def run_truck_sim(cfg: Config, scenario: str, opts: TruckSimOptions, overrides=(
         rec.halt_reason = truck.reason
     out = rec.to_json()
     out["episode"] = log_ep.summary()
-    out["truck_sim"] = link_report(truck, link, camera, clock, log_ep, opts)
+    out["truck_sim"] = link_report(truck, link, cameras, clock, log_ep, opts)
     opts.out.mkdir(parents=True, exist_ok=True)
     path = opts.out / "results.json"
     path.write_text(json.dumps([out], indent=2) + "\n")

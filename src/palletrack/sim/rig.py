@@ -25,6 +25,7 @@ from dataclasses import replace
 from ..config.sim import FaultConfig
 from ..kinematics import Sensor, make_sensors
 from ..tracking import Frame
+from ..tracking.frame import FrameBundler
 from .camera import DepthCamera
 from .lidar import SimLidar
 from .mjcf import sensor_site
@@ -87,13 +88,14 @@ class RigFeed:
                     raise ValueError(f"sim.faults: the reference sensor {reference!r} has two windows of the same fault "
                                      "(camera_* and sensors.<name>.*)")
                 windows[reference] = w
+        self._bundler = FrameBundler({s.name: 1.0 / s.rate_hz for s in rig.sensors})
         self.reset(np.random.default_rng(0))
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
         self._pending: list[tuple[float, Frame]] = []
         self._last: dict[str, Frame] = {}  # each sensor's newest cloud from outside a freeze
-        self._delivered: dict[str, Frame] = {}  # each sensor's newest frame delivered
+        self._bundler.reset()
 
     def capture(self, t: float) -> None:
         for f in self.rig.capture(t, self.rng):
@@ -106,25 +108,11 @@ class RigFeed:
             self._pending.append((t + self.faults.camera_latency_s, f))
 
     def arrived(self, t: float) -> Frame | None:
-        """The newest frame that arrived by ``t`` (of the first sensor in ``sensors:`` order
-        among those stamped alike; None when none arrived), with every other sensor's newest
-        delivered frame in ``others`` while it is its newest: younger than one period of that
-        sensor at the main frame's stamp (a 10 Hz LiDAR sweep goes with the three 30 Hz
-        camera frames until the next sweep; a sensor that stopped sending drops out when its
-        next frame is due)."""
+        """The frames that arrived by ``t``, bundled (:class:`~palletrack.tracking.frame.FrameBundler`,
+        holding each other sensor's newest for one of its periods); None when none arrived."""
         ready = [f for arrival, f in self._pending if arrival <= t + 1e-9]
         self._pending = [(a, f) for a, f in self._pending if a > t + 1e-9]
-        newest: dict[str, Frame] = {}
-        for f in ready:  # in capture order: a later frame of a sensor supersedes its earlier one
-            newest[f.sensor] = f
-        if not newest:
-            return None
-        self._delivered.update(newest)
-        order = {s.name: k for k, s in enumerate(self.rig.sensors)}
-        main = max(newest.values(), key=lambda f: (f.stamp, -order[f.sensor]))  # the newest; on a tie the reference sensor
-        period = {s.name: 1.0 / s.rate_hz for s in self.rig.sensors}
-        others = [f for name, f in self._delivered.items() if name != main.sensor and main.stamp - f.stamp < period[name] - 1e-6]
-        return replace(main, others=tuple(sorted(others, key=lambda f: order[f.sensor])))
+        return self._bundler.add(ready)
 
 
 def make_sensor_rig(cfg, model: mujoco.MjModel, data: mujoco.MjData, backend: str = "auto") -> SensorRig:
