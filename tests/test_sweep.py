@@ -8,9 +8,12 @@ import shlex
 import time
 from dataclasses import replace
 
+from pathlib import Path
+
 import pytest
 import yaml
 
+from palletrack.config import load_config
 from palletrack.sweep.errors import SpecError, SweepError
 from palletrack.sweep.feasibility import feasibility
 from palletrack.sweep.runner import run_sweep
@@ -181,10 +184,24 @@ def test_invalid_draws_are_drawn_again_and_a_hopeless_spec_fails(cfg):
 
 
 @pytest.mark.parametrize("value", [1e-05, 0.1, 28.571428571428573, 3, "on", "off", "bed", None, True,
-                                   [0.01, -0.02, 1e-07], [1.5, 3.0]])
+                                   [0.01, -0.02, 1e-07], [1.5, 3.0],
+                                   [{"name": "guard", "mount": {"link": "o", "xyz_m": [0.45, -0.75, 1.9]}}]])
 def test_override_values_survive_yaml(value):
     text = format_value(value)
     assert yaml.safe_load(text) == value
+
+
+def test_the_tall_load_sweep_runs_the_mast_guard_presets_sensors(cfg):
+    """configs/sweep-tall.yaml sets ``sensors:`` (a list of mappings, fixed): each run gets
+    exactly the preset's sensors (the preset is their home; the spec must not drift)."""
+    from importlib import resources
+
+    configs = resources.files("palletrack") / "configs"
+    preset = load_config(Path(str(configs / "mast-guard.yaml")))
+    d = draw_run(load_spec(Path(str(configs / "sweep-tall.yaml"))), cfg, 0)
+    (sensors,) = [o for o in d.task.overrides if o.startswith("sensors=")]
+    drawn = load_config(overrides=[sensors])
+    assert drawn.sensors == preset.sensors and [s.name for s in drawn.sensors] == ["mast", "guard"]
 
 
 def test_rerun_command_is_what_simulate_parses(cfg):

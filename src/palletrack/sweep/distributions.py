@@ -72,8 +72,14 @@ def is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+class _FrozenMap(tuple):
+    """A YAML mapping made hashable: its sorted (key, value) pairs."""
+
+
 def plain(v: Any) -> Any:
-    """A YAML value as plain Python (tuples from the spec back to lists)."""
+    """A YAML value as plain Python (tuples from the spec back to lists, frozen mappings to dicts)."""
+    if isinstance(v, _FrozenMap):
+        return {k: plain(x) for k, x in v}
     if isinstance(v, (list, tuple)):
         return [plain(x) for x in v]
     return v
@@ -83,6 +89,8 @@ def freeze(v: Any) -> Any:
     """A YAML value made hashable and comparable (lists to tuples, nested)."""
     if isinstance(v, list):
         return tuple(freeze(x) for x in v)
+    if isinstance(v, dict):
+        return _FrozenMap(sorted((k, freeze(x)) for k, x in v.items()))
     return v
 
 

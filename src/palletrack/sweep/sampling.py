@@ -118,6 +118,8 @@ def format_value(v: Any) -> str:
         text = v if _yaml_reads(v) == v else json.dumps(v)
     elif isinstance(v, (list, tuple)):
         text = "[" + ", ".join(format_value(x) for x in v) + "]"
+    elif isinstance(v, dict) and all(isinstance(k, str) and _yaml_reads(k) == k for k in v):
+        text = "{" + ", ".join(f"{k}: {format_value(x)}" for k, x in v.items()) + "}"  # e.g. a sensor of sensors:
     else:
         raise TypeError(f"cannot write {type(v).__name__} {v!r} as an override value")
     back = _yaml_reads(text)
