@@ -193,15 +193,18 @@ def test_override_values_survive_yaml(value):
 
 def test_the_tall_load_sweep_runs_the_mast_guard_presets_sensors(cfg):
     """configs/sweep-tall.yaml sets ``sensors:`` (a list of mappings, fixed): each run gets
-    exactly the preset's sensors (the preset is their home; the spec must not drift)."""
+    exactly the preset's sensors and load-check setting (the preset is their home; the spec
+    must not drift)."""
     from importlib import resources
 
     configs = resources.files("palletrack") / "configs"
     preset = load_config(Path(str(configs / "mast-guard.yaml")))
     d = draw_run(load_spec(Path(str(configs / "sweep-tall.yaml"))), cfg, 0)
     (sensors,) = [o for o in d.task.overrides if o.startswith("sensors=")]
-    drawn = load_config(overrides=[sensors])
+    (required,) = [o for o in d.task.overrides if o.startswith("tracker.load_check_required=")]
+    drawn = load_config(overrides=[sensors, required])
     assert drawn.sensors == preset.sensors and [s.name for s in drawn.sensors] == ["mast", "guard"]
+    assert drawn.tracker.load_check_required == preset.tracker.load_check_required is True
 
 
 def test_rerun_command_is_what_simulate_parses(cfg):

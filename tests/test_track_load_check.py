@@ -145,3 +145,31 @@ def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     assert not est[2].valid and "load: " in est[2].reason
     assert all(e.valid for k, e in enumerate(est) if k != 2), [e.reason for e in est]
     assert est[6].sensors == ("mast",) and not np.isfinite(est[6].load_shift)  # not checked, and still used
+
+
+def test_a_required_load_check_that_cannot_be_built_stops_the_start(rig):
+    """A load that covers the deck leaves the guard camera no pallet surface to check it by:
+    by default tracking starts and every estimate says the check cannot judge; with
+    ``tracker.load_check_required`` the start fails, naming why (the controller halts)."""
+    from dataclasses import replace
+
+    from palletrack.tracking.pallet_layer import LoadCheckUnavailable
+
+    cfg, kin, sensors = rig
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=3, size=(1.1, 1.1, 1.2))
+    pick = [s for n in ("mast", "guard") for s in sensors if s.name == n]
+    start = [SensorFrame(n, clouds[0][n], frames[0].state) for n in ("mast", "guard")]
+    lenient = MultiSensorTracker(kin, pick, **tracker_kwargs(cfg))
+    lenient.start_frames(start)
+    assert lenient.pallet_layer.reference is None and "pallet's own surfaces" in lenient.pallet_layer.reason
+    e = lenient.update_frames([SensorFrame(n, clouds[1][n], frames[1].state) for n in ("mast", "guard")])
+    load = next(c for c in e.integrity.checks if c.name == "load")
+    assert not load.applicable and load.note == lenient.pallet_layer.reason
+    strict = MultiSensorTracker(kin, pick, pallet_layer=replace(lenient.pallet_layer_params, required=True), **tracker_kwargs(cfg))
+    with pytest.raises(LoadCheckUnavailable, match=r"load check is required \(tracker.load_check_required\)") as exc:
+        strict.start_frames(start)
+    assert exc.value.reason == lenient.pallet_layer.reason and not strict.started
+    # the same view with a load that leaves the deck's side strip: the required check starts
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=2, size=(1.0, 1.0, 1.2))
+    strict.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in ("mast", "guard")])
+    assert strict.started and strict.pallet_layer.reference is not None

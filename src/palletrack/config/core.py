@@ -184,6 +184,9 @@ class TrackerConfig(ConfigModel):
     load_check_max_pitch_std_deg: float = Field(default=0.02, gt=0.0)
     load_check_min_shift_deg: float = Field(default=0.2, gt=0.0)
     load_check_sigmas: float = Field(default=25.0, gt=0.0)
+    # true: a descent whose start view cannot build the load check (no sensor sees enough of
+    # the pallet's own surfaces beside the load) does not start: tracking fails, naming why
+    load_check_required: bool = False
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":

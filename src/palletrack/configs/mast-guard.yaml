@@ -10,3 +10,7 @@ sensors:
   - name: guard
     kind: depth_camera
     mount: {link: o, xyz_m: [0.45, -0.75, 1.9], rpy_deg: [0, 35, 46]}
+# the guard camera is there for the load check: a load that leaves it no deck to check by
+# (one that covers the pallet) does not start; false unloads it on the mast camera's word
+tracker:
+  load_check_required: true

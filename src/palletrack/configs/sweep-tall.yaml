@@ -14,6 +14,7 @@ parameters:
     fixed:
       - {name: mast, kind: depth_camera, mount: {link: inr, xyz_m: [0.05, 0.0, 2.2], rpy_deg: [0.0, 60.0, 0.0]}}
       - {name: guard, kind: depth_camera, mount: {link: o, xyz_m: [0.45, -0.75, 1.9], rpy_deg: [0.0, 35.0, 46.0]}}
+  tracker.load_check_required: {fixed: true}   # as configs/mast-guard.yaml
   sim.surface.direction: {choice: [up, down]}
   sim.floor.angle_deg: {uniform: [1.0, 5.0], digits: 2}
   # --- the load: a carton stack 0.9-1.05 m square and 1.0-1.8 m tall; half of them lean back

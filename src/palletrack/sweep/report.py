@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .feasibility import __doc__ as _FEASIBILITY_DOC
+from .load_report import load_check_section
 from .outcomes import ordered_outcomes
 from .spec import describe_parameter
 from .store import read_meta, read_rows
@@ -212,6 +213,10 @@ def report_markdown(meta: Mapping[str, Any], rows: list[dict], plots: Sequence[s
     out.append(_table(["runs", "reason (numbers as #)"], [[n, f"`{t}`"] for t, n in reasons.most_common(25)])
                if reasons else "none")
     out.append("")
+
+    section = load_check_section(rows, _table, _run_list)
+    if section is not None:
+        out.append(section)
 
     out.append("## Runs to look at (worst first, with the command that re-runs each)\n")
     drag = sorted((r for r in rows if r["outcome"] == "dragged"), key=lambda r: -(_rec(r, "drag_mm") or 0.0))

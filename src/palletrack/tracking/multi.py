@@ -41,7 +41,7 @@ from .crop import measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
-from .pallet_layer import LayerFit, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
+from .pallet_layer import LayerFit, LoadCheckUnavailable, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
 from .placement import Placement, measure_placement, nominal_placement
 from .prediction import predict_pallet
 from .reference import build_reference
@@ -206,7 +206,11 @@ class MultiSensorTracker(PalletTracker):
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
         if self.pallet_layer_params.enabled:
-            self._layer = self._start_layer(inputs, ref, T_C0_fork)
+            layer = self._start_layer(inputs, ref, T_C0_fork)
+            if layer.reference is None and self.pallet_layer_params.required:
+                self._reference = None  # not started
+                raise LoadCheckUnavailable(layer.reason)
+            self._layer = layer
         self._state0 = state0
         self._placement = placement
         self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_fork(state0) @ placement.T_fork_pallet)

@@ -47,7 +47,7 @@ from .observability import DOF_NAMES
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams
 
-__all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "build_layer", "load_check"]
+__all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "LoadCheckUnavailable", "build_layer", "load_check"]
 
 #: The update crop: the layer reference's footprint grown by this on every side (m).
 _BOX_MARGIN = 0.05
@@ -58,7 +58,8 @@ class PalletLayerParams:
     """Settings of the pallet-layer fit (metres, radians); ``enabled=False`` skips it. The
     layer reaches the tracker's ``crop_below_top`` under the deck's top. ``latch_after``:
     this many failed load checks in a row and the load counts as moved: from then on an
-    estimate the layer cannot check is invalid."""
+    estimate the layer cannot check is invalid. ``required``: a start whose layer cannot be
+    built raises :class:`LoadCheckUnavailable` (tracking does not start)."""
 
     enabled: bool = True
     num_points: int = 3000
@@ -70,6 +71,7 @@ class PalletLayerParams:
     sigmas: float = 25.0
     latch_after: int = 2
     min_points: int = 300
+    required: bool = False
 
     def __post_init__(self) -> None:
         if not (self.num_points >= self.min_points >= 10):
@@ -78,6 +80,16 @@ class PalletLayerParams:
             raise ValueError("PalletLayerParams: cell > 0, load_clearance >= 0, top > 0")
         if not (self.max_pitch_std > 0 and self.min_disagreement > 0 and self.sigmas > 0 and self.latch_after >= 1):
             raise ValueError("PalletLayerParams: max_pitch_std, min_disagreement, sigmas > 0, latch_after >= 1")
+
+
+class LoadCheckUnavailable(ValueError):
+    """The load check is required (``tracker.load_check_required``) and the start view
+    cannot build it."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(f"cannot start tracking: the load check is required (tracker.load_check_required) "
+                         f"and cannot be built: {reason}")
 
 
 @dataclass(frozen=True, eq=False)
