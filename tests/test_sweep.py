@@ -459,3 +459,30 @@ def test_report_lists_the_fast_mode_apart_and_holds_it_to_the_proposed_targets(t
     # a sweep resumed after the code changed says so
     rows[0] = {**rows[0], "code": "0123456789-dirty"}
     assert "**The runs come from different code**" in report_markdown(read_meta(tmp_path), rows)
+
+
+def test_the_report_counts_load_check_halts_by_whether_the_load_leaned(tmp_path):
+    from palletrack.sweep.report import report_markdown
+    from palletrack.sweep.store import read_meta
+
+    run_sweep(mini(), out=tmp_path, n=1, workers=1, run_fn=fake_run)
+    template = read_rows(tmp_path)[0][0]
+    load_halt = "tracking invalid for 6 consecutive frames (last: integrity check failed: load: the fit ... moved on the pallet)"
+
+    def row(index, lean, outcome, halt=None, judged=40, shift=0.1):
+        rec = {**(template["record"] or {}), "halt_reason": halt, "load_check_judged": judged, "max_load_shift_deg": shift,
+               "invalid_estimates": 6 if halt else 0}
+        return {**template, "index": index, "outcome": outcome, "fault": "none", "feasible": True, "record": rec,
+                "values": {**template["values"], "sim.load.carton.lean_deg": lean}}
+
+    rows = [row(0, 0.0, "completed"), row(1, 0.0, "halted", load_halt, shift=0.3), row(2, 0.8, "halted", load_halt, shift=0.6),
+            row(3, 1.2, "completed", judged=0, shift=None), row(4, 0.5, "halted", "the pallet needs a fork tilt of -6.4 deg")]
+    text = report_markdown(read_meta(tmp_path), rows)
+    # lean 0: 2 runs, 1 completed, 1 halted by the load check (a false alarm); leaning: 3 runs, 1 caught
+    assert "| rides its pallet (lean 0) | 2 | 1 | 1 | 0 | 0 | 0 | 1 | 0.20° | 0.30° |" in text
+    assert "| leans | 3 | 1 | 1 | 1 | 0 | 1 | 2 | 0.35° | 0.60° |" in text
+    assert "### Load riding its pallet, halted by the load check (1)\n\n- run 1 " in text
+    assert "### Leaning load, not halted by the load check (2)" in text and "- run 3 " in text and "- run 4 " in text
+    # a sweep without leaning loads or a load check has no such section
+    plain_rows = [{**r, "values": template["values"], "record": template["record"]} for r in rows[:1]]
+    assert "## Loads that lean" not in report_markdown(read_meta(tmp_path), plain_rows)
