@@ -266,11 +266,14 @@ MAST_GUARD = ["--config", str(Path(__file__).resolve().parents[1] / "src" / "pal
 
 
 @pytest.mark.slow
-def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch):
+def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch, tmp_path):
     """tall-carton-lean (a 1.5 m carton leaning back 1 deg during the descent) with the guard
     camera's frames on their own topic: ``run`` bundles them with the mast camera's, the load
-    check halts the descent, the fork never withdraws (the simulator's truth)."""
-    pair = launch("tall-carton-lean", truck_args=MAST_GUARD, run_args=MAST_GUARD)
+    check halts the descent, the fork never withdraws (the simulator's truth); ``--record``
+    keeps both cameras' frames."""
+    pytest.importorskip("rosbags")
+    bag_path = tmp_path / "two"
+    pair = launch("tall-carton-lean", truck_args=MAST_GUARD, run_args=[*MAST_GUARD, "--record", str(bag_path)])
     assert pair.run.wait(120) == 1, pair.logs()  # halted
     assert pair.truck.wait(60) == 0, pair.logs()
     res, summary = pair.results(), pair.run_summary()
@@ -279,6 +282,12 @@ def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch):
     assert "load" in summary["reason"] and "moved on the pallet" in summary["reason"], why
     assert set(res["truck_sim"]["sensors"]) == {"mast", "guard"}, why
     assert summary["tracking"]["load_check_judged"] >= 3, why  # the guard camera's frames were there
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag_path]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    # each camera's frames the loop took, each once (the last bundle may lack the guard's)
+    assert counts["/camera/depth/image_raw"] >= 5 and abs(counts["/guard/depth/image_raw"] - counts["/camera/depth/image_raw"]) <= 1, counts
 
 
 @pytest.mark.slow

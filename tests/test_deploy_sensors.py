@@ -50,18 +50,18 @@ def test_two_sensors_on_one_topic_are_refused():
     # a listed topic that lands on another sensor's default
     cfg = load_config(overrides={"sensors": [MAST, {**GUARD, "topic": "/camera/depth/image_raw"}]})
     with pytest.raises(SetupError, match="'mast' and 'guard' both on topic '/camera/depth/image_raw'"):
-        check_sensor_sources(cfg, "zenoh", record=False)
+        check_sensor_sources(cfg, "zenoh")
 
 
 def test_what_the_truck_path_cannot_take_is_refused_with_every_reason():
     cfg = load_config(overrides={"sensors": [MAST, LIDAR]})
     with pytest.raises(SetupError) as exc:
-        check_sensor_sources(cfg, "azure-kinect", record=True)
+        check_sensor_sources(cfg, "azure-kinect")
     text = str(exc.value)
-    assert "--camera azure-kinect" in text and "--record" in text and "a LiDAR cannot come over the link" in text
+    assert "--camera azure-kinect" in text and "a LiDAR cannot come over the link" in text
     with pytest.raises(SetupError, match="use --camera zenoh"):
-        check_sensor_sources(load_config(GUARD_PRESET), "zenoh:/front/depth/image_raw", record=False)
-    check_sensor_sources(load_config(GUARD_PRESET), "zenoh", record=False)  # the preset is fine
+        check_sensor_sources(load_config(GUARD_PRESET), "zenoh:/front/depth/image_raw")
+    check_sensor_sources(load_config(GUARD_PRESET), "zenoh")  # the preset is fine
 
 
 def test_truck_sim_refuses_a_lidar_and_faults_it_would_not_apply():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -229,3 +229,57 @@ def test_foxglove_layout_refers_to_recorded_topics_and_fields(recorded):
         assert topic in first, ref
         if fld:
             assert hasattr(first[topic], fld), ref
+
+
+
+MAST_GUARD = Path(__file__).resolve().parents[1] / "src" / "palletrack" / "configs" / "mast-guard.yaml"
+
+
+@pytest.fixture(scope="module")
+def recorded_two(tmp_path_factory):
+    """3 s of tall-carton-1.2 with the mast and guard cameras, recorded."""
+    from palletrack.tracking import make_multi_tracker
+
+    path = tmp_path_factory.mktemp("bags") / "two"
+    env = UnloadEnv(load_config(MAST_GUARD), "tall-carton-1.2")
+    cfg = env.cfg
+    tracker = make_multi_tracker(cfg)
+    ctl = make_controller(cfg, "proposed", tracker=tracker, kinematics=make_kinematics(cfg),
+                          runner=ScheduledRunner(tracker, cfg.sim.tracker_latency_s))
+    est = EstimateRecorder(ctl)
+    try:
+        log = run_episode(env, ctl, SIM_S, recorder=_Both(est, BagRecorder(path, ctl)))
+    finally:
+        env.close()
+    return path, log, est.estimates(), cfg
+
+
+def test_several_sensors_are_recorded_each_on_its_topics_each_frame_once(recorded_two):
+    from palletrack.kinematics import make_sensors
+
+    path, log, est, cfg = recorded_two
+    _, msgs = _decoded(path)
+    by = lambda topic: [d for t, _, _, d in msgs if t == topic]  # noqa: E731
+    stamps = lambda topic: [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in by(topic)]  # noqa: E731
+    mast, guard = stamps("/camera/depth/image_raw"), stamps("/guard/depth/image_raw")
+    # both cameras at 5 Hz, captured together: a frame each per frame the loop took, none written twice
+    assert len(mast) == len(guard) == int(np.isfinite(log.camera_stamp).sum()) >= 15
+    assert mast == guard == sorted(set(mast))
+    assert stamps("/guard/depth/image_float") == guard and stamps("/guard/depth/camera_info") == guard
+    g = make_sensors(cfg)[1].camera
+    info = by("/guard/depth/camera_info")[0]
+    assert (info.width, info.height) == (g.width, g.height) and info.k[0] == pytest.approx(g.fx)
+    # the multi-sensor tracker's calls are in the bag: each estimate the controller got, bit for bit
+    calls = [e for e in by("/palletrack/estimate") if e.call == "update"]
+    got = {round(float(e.header.stamp.sec + 1e-9 * e.header.stamp.nanosec), 6): e.relative_tilt for e in calls if e.valid}
+    assert len(got) >= 10
+    ok = np.isfinite(est.relative_tilt)
+    assert set(np.round(est.relative_tilt[ok], 12)) <= {round(v, 12) for v in got.values()}
+
+
+def test_a_bag_of_several_sensors_is_replayed_only_on_the_reference_camera_when_asked(recorded_two, tmp_path):
+    path, *_ = recorded_two
+    with pytest.raises(ReplayError, match=r"recorded with several sensors \(mast, guard; sensors:\).*--fresh --set 'sensors=\[\]'"):
+        replay_bag(path, workdir=tmp_path)
+    report = replay_bag(path, overrides=["sensors=[]"], workdir=tmp_path, fresh=True)
+    assert report.summary()["updates"] >= 10  # the mast camera's frames, tracked alone

@@ -100,7 +100,7 @@ def open_source(cfg: Config, opts: RunOptions, clock: ScaledClock, offset: Clock
     if cfg.sensors:
         from .sensor_sources import check_sensor_sources, open_sensor_sources
 
-        check_sensor_sources(cfg, opts.camera, opts.record is not None)  # before connecting
+        check_sensor_sources(cfg, opts.camera)  # before connecting
     host, _ = parse_address(opts.truck)
     connect = opts.zenoh_connect or [f"tcp/{host}:{cfg.link.zenoh_port}"]
     session = open_session(connect=connect)

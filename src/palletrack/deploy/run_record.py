@@ -8,7 +8,8 @@ lives in the tracking worker). What goes in, each stamped as ``run`` stamped it:
 - ``/truck/state``: every valid state received, stamped on receipt (``truck_stamp``: the
   truck's sender time);
 - the depth frame (``image_raw`` 16UC1, ``image_float`` 32FC1, ``camera_info``): every new
-  frame the loop took, stamped as the controller saw it (``--frame-stamp``);
+  frame the loop took, stamped as the controller saw it (``--frame-stamp``); with
+  ``sensors:`` every sensor's, each on its own topics (:mod:`palletrack.record.bag`);
 - ``/palletrack/command`` every step, ``/palletrack/phase`` on a change or an event,
   ``/palletrack/estimate`` every tracker call, ``/tf`` (o -> fork and camera from the newest
   state, o -> pallet_estimate), the effective config once.
@@ -43,8 +44,9 @@ class _LiveBag(BagRecorder):
         bag, m = self.bag, self.m
         for s in states:
             self.write_state(t, s)
-        if frame is not None:
-            self.write_frame(t, SimpleNamespace(points_C=frame[0], stamp=frame[1]))
+        if frame:  # [(sensor, points, stamp)]: the frame the loop took, then those riding with it
+            parts = [SimpleNamespace(sensor=n, points_C=p, stamp=s) for n, p, s in frame]
+            self.write_frames(t, SimpleNamespace(**vars(parts[0]), others=tuple(parts[1:])))
         bag.write("/palletrack/command", t, m.command(t, command))
         self.write_phase(t, command, events)
         for call in calls:
@@ -123,7 +125,7 @@ class RunRecorder:
             n = len(self._calls)  # the tracking side may append meanwhile: take what is there
             calls = [replace(c, points_C=None) for c in self._calls[:n]]
             del self._calls[:n]
-        f = None if frame is None else (frame.points_C, frame.stamp)
+        f = None if frame is None else [(x.sensor, x.points_C, x.stamp) for x in (frame, *frame.others)]
         self._q.put(("tick", t, list(states), f, command, texts, calls))
         self.ticks += 1
 

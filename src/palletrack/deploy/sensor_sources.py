@@ -12,8 +12,8 @@ holding each for 1.5 of its measured periods (receive stamps jitter); the contro
 each with the truck state at its own stamp, as in the simulator.
 
 Refused with a reason (``SetupError``): a LiDAR in the list (no PointCloud2 reader yet),
-``--camera azure-kinect`` or ``zenoh:/TOPIC`` (the topics are the sensors'), ``--record``
-(the bag holds one camera).
+``--camera azure-kinect`` or ``zenoh:/TOPIC`` (the topics are the sensors'). ``--record``
+writes every sensor's frames, each on its own topics.
 """
 
 from __future__ import annotations
@@ -134,15 +134,13 @@ class BundledSources:
             src.close()
 
 
-def check_sensor_sources(cfg, camera_spec: str, record: bool) -> None:
+def check_sensor_sources(cfg, camera_spec: str) -> None:
     """Raise :class:`SetupError` naming every reason the sensors of ``cfg.sensors`` cannot
     come over the link this way (before anything connects)."""
     problems = []
     if camera_spec != "zenoh":
         problems.append(f"--camera {camera_spec}: with several sensors (sensors:) every frame comes over zenoh "
                         "on its sensor's topic (sensors.topic); use --camera zenoh")
-    if record:
-        problems.append("--record: the bag holds one camera; several sensors (sensors:) cannot be recorded yet")
     lidars = [s.name for s in configured_sensors(cfg) if s.kind == "lidar"]
     if lidars:
         problems.append(f"sensors {', '.join(lidars)}: a LiDAR cannot come over the link yet (no PointCloud2 "

@@ -19,6 +19,11 @@ topic                                     type                                  
 ``/palletrack/config``                    std_msgs/String (effective YAML)       once
 ========================================  =====================================  ============
 
+With ``sensors:`` the first (reference) sensor's frames are the ``/camera/depth/*`` ones and
+every other depth camera's go beside its link topic (``/<name>/depth/image_raw``,
+``image_float``, ``camera_info`` by default), a LiDAR's sweeps as ``/<name>/points``
+(PointCloud2, in its frame), each frame once.
+
 The 16UC1 image is what the Azure Kinect ROS driver publishes; the 32FC1 one holds the
 simulated depth exactly, so that a replay sees bit-identical clouds.
 """
@@ -126,18 +131,44 @@ class TrackerCallLog:
         # the controller hands the tracker the state at the frame's stamp, stamped so
         return math.nan if state.stamp is None else float(state.stamp)
 
-    def start(self, points_C, state) -> None:
+    def start(self, points_C, state):
         try:
-            self.tracker.start(points_C, state)
+            out = self.tracker.start(points_C, state)
         except ValueError as exc:
             self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, str(exc) or type(exc).__name__))
             raise
         self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, None))
+        return out  # the pallet's placement (the controller's "tracking started" event)
 
     def update(self, points_C, state, *, prior_T_o_pallet=None):
         est = self.tracker.update(points_C, state, prior_T_o_pallet=prior_T_o_pallet)
         prior = None if prior_T_o_pallet is None else np.array(prior_T_o_pallet, dtype=np.float64)
         self.calls.append(TrackerCall("update", self._stamp(state), state, prior, est, None, points_C))
+        return est
+
+    # several sensors (MultiSensorTracker): a call is logged at the latest frame's stamp and
+    # state (the estimate's); its points are the reference sensor's frame, if it sent one
+    def _frames_call(self, frames):
+        latest = max(frames, key=lambda f: f.stamp)
+        ref = self.tracker.sensors[0].name
+        points = next((f.points for f in frames if f.sensor == ref), None)
+        return latest.state, points
+
+    def start_frames(self, frames):
+        state, _ = self._frames_call(frames)
+        try:
+            out = self.tracker.start_frames(frames)
+        except ValueError as exc:
+            self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, str(exc) or type(exc).__name__))
+            raise
+        self.calls.append(TrackerCall("start", self._stamp(state), state, None, None, None))
+        return out
+
+    def update_frames(self, frames, *, prior_T_o_pallet=None):
+        est = self.tracker.update_frames(frames, prior_T_o_pallet=prior_T_o_pallet)
+        state, points = self._frames_call(frames)
+        prior = None if prior_T_o_pallet is None else np.array(prior_T_o_pallet, dtype=np.float64)
+        self.calls.append(TrackerCall("update", self._stamp(state), state, prior, est, None, points))
         return est
 
 
@@ -162,10 +193,17 @@ class BagRecorder:
         from ..config import config_to_yaml
 
         self.close()
-        self.bag = BagWriter(self.path, self.compress)
+        self._sensors = _sensor_topics(env.cfg)
+        extra = {topic: kind for topics, _ in self._sensors.values() for topic, kind in topics}
+        self.bag = BagWriter(self.path, self.compress, topics={**TOPICS, **extra})
+        self._written: dict[str, float] = {}  # each sensor's newest frame written (stamp)
         self.m = self.bag.msgs
         self.kin = env.kin
         self.intr = env.intrinsics
+        if env.cfg.sensors:
+            from ..kinematics import make_sensors
+
+            self.intr = make_sensors(env.cfg)[0].camera or self.intr  # the reference camera's own
         self._rays32 = self.intr.pixel_rays.astype(np.float32)
         runner = self.ctl.runner
         if runner is not None:
@@ -184,7 +222,7 @@ class BagRecorder:
         if obs.state is not None:
             self.write_state(t, obs.state)
         if obs.frame is not None:
-            self.write_frame(t, obs.frame)
+            self.write_frames(t, obs.frame)
         bag.write("/palletrack/command", t, m.command(t, command))
         events = self.ctl.events
         if self.write_phase(t, command, [e for _, e in events[self._n_events:]]):
@@ -212,15 +250,36 @@ class BagRecorder:
 
     def write_frame(self, t: float, frame) -> None:
         """The depth frame (``points_C`` organized (H, W, 3) in m, ``stamp`` in s) as
-        ``/camera/depth/image_float`` (32FC1), ``image_raw`` (16UC1, mm) and ``camera_info``."""
+        ``/camera/depth/image_float`` (32FC1), ``image_raw`` (16UC1, mm) and ``camera_info``;
+        with ``sensors:``, a frame of another sensor (``frame.sensor``) on that sensor's topics."""
         points_C = frame.points_C
+        sensor = self._sensors.get(getattr(frame, "sensor", None))
+        if sensor is not None and sensor[1] is None:  # a LiDAR sweep
+            (topic, _), = sensor[0]
+            self.bag.write(topic, t, self.m.points(frame.stamp, points_C.reshape(-1, 3), frame.sensor))
+            return
         if points_C.ndim != 3:
             raise ValueError(f"recording needs organized (H, W, 3) frames, got shape {points_C.shape}")
         z32 = np.ascontiguousarray(points_C[..., 2], dtype=np.float32)
         m, s = self.m, frame.stamp
-        self.bag.write("/camera/depth/image_float", t, m.depth_image(s, z32, "32FC1"))
-        self.bag.write("/camera/depth/image_raw", t, m.depth_image(s, depth_mm(z32), "16UC1"))
-        self.bag.write("/camera/depth/camera_info", t, m.camera_info(s, self.intr))
+        if sensor is None:
+            raw, flt, info, intr = "/camera/depth/image_raw", "/camera/depth/image_float", "/camera/depth/camera_info", self.intr
+        else:
+            (raw, _), (flt, _), (info, _) = sensor[0]
+            intr = sensor[1]
+        self.bag.write(flt, t, m.depth_image(s, z32, "32FC1"))
+        self.bag.write(raw, t, m.depth_image(s, depth_mm(z32), "16UC1"))
+        self.bag.write(info, t, m.camera_info(s, intr))
+
+    def write_frames(self, t: float, frame) -> None:
+        """``frame`` and the other sensors' frames delivered with it (``frame.others``), each
+        written once (a frame that rides along again is not repeated)."""
+        for f in (frame, *getattr(frame, "others", ())):
+            name = getattr(f, "sensor", "camera")
+            if self._written.get(name, -math.inf) >= f.stamp:
+                continue
+            self._written[name] = f.stamp
+            self.write_frame(t, f)
 
     def write_phase(self, t: float, command, events: list[str]) -> bool:
         """``/palletrack/phase`` when ``command``'s phase differs from the last one written or
@@ -262,7 +321,8 @@ class BagRecorder:
         from ..tracking.sampling import crop
 
         tracker = self._calls.tracker
-        T_C_P = se3.invert(self.kin.T_o_rgbd(call.state)) @ call.estimate.T_o_pallet
+        kin = getattr(tracker, "kinematics", self.kin)  # several sensors: the reference sensor's
+        T_C_P = se3.invert(kin.T_o_rgbd(call.state)) @ call.estimate.T_o_pallet
         pts = crop(call.points_C, tracker.track_box_C(T_C_P), tracker.camera)
         if pts.shape[0] > self.max_points:
             pts = pts[:: int(math.ceil(pts.shape[0] / self.max_points))]
@@ -272,6 +332,31 @@ class BagRecorder:
         m, t, g = self.m, obs.t, obs.truth
         return [m.transform(t, "o", "fork_true", g.T_o_fork), m.transform(t, "o", "pallet_true", g.T_o_pallet),
                 *self.pose_transforms(t)]
+
+
+def _sensor_topics(cfg) -> dict[str, tuple[list[tuple[str, str]], object]]:
+    """With ``sensors:``, each sensor but a first depth camera (whose frames are ``/camera/depth/*``):
+    its topics and their types, and its intrinsics (None: a LiDAR, its sweeps a PointCloud2
+    ``/<name>/points``); a depth camera's ``image_raw`` and ``image_float`` and ``camera_info``
+    beside its link topic (:func:`~palletrack.config.sensors.sensor_topics`)."""
+    if not cfg.sensors:
+        return {}
+    from ..config.sensors import sensor_topics
+    from ..kinematics import make_sensors
+
+    topics = sensor_topics(cfg)
+    out = {}
+    for k, s in enumerate(make_sensors(cfg)):
+        if k == 0 and s.camera is not None:
+            continue  # the reference camera: /camera/depth/*
+        if s.camera is None:
+            out[s.name] = ([(f"/{s.name}/points", "sensor_msgs/msg/PointCloud2")], None)
+            continue
+        image, info = topics[s.name]
+        head = image.rpartition("/")[0]
+        out[s.name] = ([(image, "sensor_msgs/msg/Image"), (f"{head}/image_float", "sensor_msgs/msg/Image"),
+                        (info, "sensor_msgs/msg/CameraInfo")], s.camera)
+    return out
 
 
 class BagRecorders:

@@ -62,6 +62,11 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
     bag = RecordedBag(path, {_ESTIMATE, _CONFIG, _TRUTH, topics.info, topics.state}, topics)
     frames = bag.frames(topics)
     cfg = _config(bag, cfg, overrides, workdir)
+    if cfg.sensors:
+        names = ", ".join(x.name for x in cfg.sensors)
+        raise ReplayError(f"{bag.path}: recorded with several sensors ({names}; sensors:), and a replay re-tracks one "
+                          "camera: pass --fresh --set 'sensors=[]' to track the reference camera's frames "
+                          "(/camera/depth/*) alone, a different tracker from the one that ran")
     unproject = bag.unprojector(topics, cfg)
     truth = {stamp_ns(stamp_s(m)): m for _, m in bag.topics.get(_TRUTH, [])}
     recorded_calls = not fresh and _ESTIMATE in bag.topics
