@@ -277,9 +277,18 @@ def test_several_sensors_are_recorded_each_on_its_topics_each_frame_once(recorde
     assert set(np.round(est.relative_tilt[ok], 12)) <= {round(v, 12) for v in got.values()}
 
 
-def test_a_bag_of_several_sensors_is_replayed_only_on_the_reference_camera_when_asked(recorded_two, tmp_path):
-    path, *_ = recorded_two
-    with pytest.raises(ReplayError, match=r"recorded with several sensors \(mast, guard; sensors:\).*--fresh --set 'sensors=\[\]'"):
+def test_a_bag_of_several_sensors_replays_its_bundles_of_frames(recorded_two, tmp_path):
+    path, _, est, _ = recorded_two
+    with pytest.raises(ReplayError, match=r"recorded with several sensors \(mast, guard; sensors:\).*--fresh re-tracks"):
         replay_bag(path, workdir=tmp_path)
-    report = replay_bag(path, overrides=["sensors=[]"], workdir=tmp_path, fresh=True)
-    assert report.summary()["updates"] >= 10  # the mast camera's frames, tracked alone
+    report = replay_bag(path, workdir=tmp_path, fresh=True)
+    s = report.summary()
+    assert s["mode"] == "frames of mast, guard" and s["starts"] == 1 and not report.start_errors
+    # every bundle of frames tracked on both cameras: at least as many updates as the run made
+    # (it dropped none: the replay has no latency), all valid, close to the truth
+    assert s["updates"] >= int(np.sum(np.isfinite(est.valid)))
+    assert all(r.replayed_valid for r in report.rows)
+    assert s["error_rms_replayed_deg"] < 0.1
+    # the reference camera alone, when asked: another tracker on the same frames
+    alone = replay_bag(path, overrides=["sensors=[]"], workdir=tmp_path, fresh=True).summary()
+    assert alone["mode"] == "frames" and alone["updates"] == s["updates"]

@@ -38,7 +38,7 @@ import numpy as np
 
 from .messages import Messages, make_typestore, stamp_ns
 
-__all__ = ["TOPICS", "BagWriter", "BagRecorder", "TrackerCallLog", "TrackerCall", "depth_mm"]
+__all__ = ["TOPICS", "BagWriter", "BagRecorder", "TrackerCallLog", "TrackerCall", "depth_mm", "sensor_bag_topics"]
 
 TOPICS = {
     "/camera/depth/image_raw": "sensor_msgs/msg/Image",
@@ -193,7 +193,7 @@ class BagRecorder:
         from ..config import config_to_yaml
 
         self.close()
-        self._sensors = _sensor_topics(env.cfg)
+        self._sensors = sensor_bag_topics(env.cfg)
         extra = {topic: kind for topics, _ in self._sensors.values() for topic, kind in topics}
         self.bag = BagWriter(self.path, self.compress, topics={**TOPICS, **extra})
         self._written: dict[str, float] = {}  # each sensor's newest frame written (stamp)
@@ -334,7 +334,7 @@ class BagRecorder:
                 *self.pose_transforms(t)]
 
 
-def _sensor_topics(cfg) -> dict[str, tuple[list[tuple[str, str]], object]]:
+def sensor_bag_topics(cfg) -> dict[str, tuple[list[tuple[str, str]], object]]:
     """With ``sensors:``, each sensor but a first depth camera (whose frames are ``/camera/depth/*``):
     its topics and their types, and its intrinsics (None: a LiDAR, its sweeps a PointCloud2
     ``/<name>/points``); a depth camera's ``image_raw`` and ``image_float`` and ``camera_info``

@@ -64,9 +64,14 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
     cfg = _config(bag, cfg, overrides, workdir)
     if cfg.sensors:
         names = ", ".join(x.name for x in cfg.sensors)
-        raise ReplayError(f"{bag.path}: recorded with several sensors ({names}; sensors:), and a replay re-tracks one "
-                          "camera: pass --fresh --set 'sensors=[]' to track the reference camera's frames "
-                          "(/camera/depth/*) alone, a different tracker from the one that ran")
+        if not fresh:
+            raise ReplayError(f"{bag.path}: recorded with several sensors ({names}; sensors:), whose calls the bag "
+                              "does not hold exactly (which frames went in): --fresh re-tracks the frames as they "
+                              "were bundled, or --fresh --set 'sensors=[]' the reference camera's (/camera/depth/*) alone")
+        report = ReplayReport(str(bag.path), list(overrides), 0, f"frames of {names}")
+        truth = {stamp_ns(stamp_s(m)): m for _, m in bag.topics.get(_TRUTH, [])}
+        _replay_sensors(path, cfg, topics, joints, truth, report)
+        return report
     unproject = bag.unprojector(topics, cfg)
     truth = {stamp_ns(stamp_s(m)): m for _, m in bag.topics.get(_TRUTH, [])}
     recorded_calls = not fresh and _ESTIMATE in bag.topics
@@ -122,10 +127,9 @@ def _replay_calls(bag, frames, unproject, tracker, truth, report) -> None:
 
 def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float) -> None:
     from ..control.history import StateHistory
-    from ..kinematics import se3
 
     history = StateHistory(history_s)
-    anchor = None  # (T_o_pallet, odometry) of the last valid estimate with the limit switch off
+    prior = _Prior()
     recorded = {stamp_ns(stamp_s(c)): c for _, c in bag.topics.get(_ESTIMATE, []) if c.call == "update"}
     states = sorted(states, key=lambda ts: ts[0])
     i = 0
@@ -149,13 +153,112 @@ def _replay_frames(bag, frames, states, unproject, tracker, truth, report, histo
             except ValueError as exc:
                 report.start_errors.append(f"{t:.3f} s: {exc}")
             continue
-        prior = None
-        if not state.limit_switch and anchor is not None:  # the load rests off the fork: world-fixed
-            T_o_pallet, odo = anchor  # as WithdrawalMonitor.prior: o moves by the odometry since
-            prior = se3.translation(-(state.odometry - odo), 0.0, 0.0) @ T_o_pallet
-        est = tracker.update(points, state, prior_T_o_pallet=prior)
-        anchor = None if state.limit_switch else ((est.T_o_pallet, state.odometry) if est.valid else anchor)
+        est = tracker.update(points, state, prior_T_o_pallet=prior(state))
+        prior.seen(state, est)
         report.rows.append(_row(key, est, state, truth, recorded=recorded.get(key)))
+
+
+class _Prior:
+    """The prior the frames mode gives an update: none while the limit switch reads on (the
+    pallet rides the fork); once off, the pallet rests, fixed in the world: its last valid
+    estimate moved by the odometry since (as ``WithdrawalMonitor.prior``)."""
+
+    def __init__(self):
+        self.anchor = None  # (T_o_pallet, odometry) of the last valid estimate with the switch off
+
+    def __call__(self, state):
+        from ..kinematics import se3
+
+        if state.limit_switch or self.anchor is None:
+            return None
+        T_o_pallet, odo = self.anchor
+        return se3.translation(-(state.odometry - odo), 0.0, 0.0) @ T_o_pallet
+
+    def seen(self, state, est) -> None:
+        self.anchor = None if state.limit_switch else ((est.T_o_pallet, state.odometry) if est.valid else self.anchor)
+
+
+def _replay_sensors(path, cfg, topics: TopicMap, joints, truth: dict, report) -> None:
+    """The frames mode with several sensors: every sensor's frames from its topics
+    (:func:`~palletrack.record.bag.sensor_bag_topics`), the frames written at one log time
+    bundled as ``run`` bundled them (:class:`~palletrack.tracking.frame.FrameBundler`, each
+    other sensor's newest riding along for 1.5 of its periods), each paired with the state
+    at its own stamp, into the multi-sensor tracker of ``cfg``."""
+    from ..control.history import StateHistory
+    from ..kinematics import make_sensors
+    from ..tracking import Frame, SensorFrame, make_multi_tracker
+    from ..tracking.frame import FrameBundler
+    from .bag import sensor_bag_topics
+
+    sensors, extra = make_sensors(cfg), sensor_bag_topics(cfg)
+    wanted = {topics.state, topics.info, _ESTIMATE, "/camera/depth/image_raw", "/camera/depth/image_float"}
+    wanted |= {t for names, _ in extra.values() for t, _ in names}
+    bag = RecordedBag(path, wanted)
+    feeds = []  # (sensor order, name, [(log_ns, msg)], msg -> points)
+    for k, s in enumerate(sensors):
+        if s.name not in extra:  # the reference camera
+            un = bag.unprojector_of(topics.info, s.camera)
+            feeds.append((k, s.name, bag.frames(topics), lambda m, un=un: un.cloud(depth_m(m))))
+        elif s.camera is None:
+            ((topic, _),) = extra[s.name][0]
+            feeds.append((k, s.name, bag.topics.get(topic, []), _xyz))
+        else:
+            (raw, _), (flt, _), (info, _) = extra[s.name][0]
+            un = bag.unprojector_of(info, s.camera)
+            feeds.append((k, s.name, bag.topics.get(flt) or bag.need(raw, f"the {s.name} camera's depth images"),
+                          lambda m, un=un: un.cloud(depth_m(m))))
+    arrivals = sorted((log_ns, k, name, msg, decode) for k, name, msgs, decode in feeds for log_ns, msg in msgs)
+    states = sorted(bag.states(topics, joints), key=lambda ts: ts[0])
+    history, prior = StateHistory(cfg.controller.state_history_s), _Prior()
+    bundler = FrameBundler({s.name: 1.0 / s.rate_hz for s in sensors}, hold=1.5)
+    tracker = make_multi_tracker(cfg)
+    recorded = {stamp_ns(stamp_s(c)): c for _, c in bag.topics.get(_ESTIMATE, []) if c.call == "update"}
+    i = j = 0
+    while j < len(arrivals):
+        log_ns = arrivals[j][0]
+        group = []
+        while j < len(arrivals) and arrivals[j][0] == log_ns:  # what one tick wrote
+            _, _, name, msg, decode = arrivals[j]
+            group.append(Frame(decode(msg), stamp_s(msg), name))
+            j += 1
+        while i < len(states) and states[i][0] <= log_ns:  # what had arrived by then
+            s = states[i][1]
+            if history.newest is None or s.stamp > history.newest.stamp:
+                history.add(s)
+            i += 1
+        bundle = bundler.add(group)
+        if bundle is None:
+            continue
+        frames = []
+        for f in (bundle, *bundle.others):
+            st = history.at(f.stamp)
+            if st is None:
+                report.skipped.append(f"no truck state at the {f.sensor} frame's time {f.stamp:.3f} s")
+                continue
+            frames.append(SensorFrame(f.sensor, f.points_C, st, f.stamp))
+        if not frames:
+            continue
+        latest = max(frames, key=lambda f: f.stamp)
+        if not tracker.started:
+            report.starts += 1
+            try:
+                tracker.start_frames(frames)
+            except ValueError as exc:
+                report.start_errors.append(f"{latest.stamp:.3f} s: {exc}")
+            continue
+        est = tracker.update_frames(frames, prior_T_o_pallet=prior(latest.state))
+        prior.seen(latest.state, est)
+        key = stamp_ns(latest.stamp)
+        report.rows.append(_row(key, est, latest.state, truth, recorded=recorded.get(key)))
+
+
+def _xyz(msg) -> np.ndarray:
+    """A PointCloud2 of float32 x, y, z (as the recorder writes a LiDAR sweep) to (N, 3)."""
+    fields = {f.name: f.offset for f in msg.fields}
+    if [fields.get(c) for c in "xyz"] != [0, 4, 8] or msg.point_step % 4:
+        raise ReplayError(f"a PointCloud2 without float32 x, y, z at offsets 0, 4, 8 (fields {fields})")
+    data = np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(-1, msg.point_step // 4)
+    return np.ascontiguousarray(data[:, :3], dtype=np.float64)
 
 
 def _options(args) -> tuple[TopicMap, JointMap]:

@@ -183,17 +183,21 @@ class RecordedBag:
 
     def unprojector(self, topics: TopicMap, cfg):
         """The camera info's rays (K and distortion), checked against the config's camera."""
-        from ..deploy.camera import CameraMismatch, Unprojector, check_intrinsics, intrinsics_from_info
         from ..kinematics import make_camera
 
-        msgs = self.need(topics.info, "sensor_msgs/CameraInfo; name the topic with --topics info=...")
+        return self.unprojector_of(topics.info, make_camera(cfg))
+
+    def unprojector_of(self, info_topic: str, expected):
+        """The rays of the camera info on ``info_topic``, checked against ``expected`` (intrinsics)."""
+        from ..deploy.camera import CameraMismatch, Unprojector, check_intrinsics, intrinsics_from_info
+
+        msgs = self.need(info_topic, "sensor_msgs/CameraInfo; name the topic with --topics info=...")
         info = msgs[0][1]
-        if self.present[topics.info] != "sensor_msgs/msg/CameraInfo":
-            raise ReplayError(f"{self.path}: {topics.info} is {self.present[topics.info]}, not sensor_msgs/msg/CameraInfo")
-        expected = make_camera(cfg)
+        if self.present[info_topic] != "sensor_msgs/msg/CameraInfo":
+            raise ReplayError(f"{self.path}: {info_topic} is {self.present[info_topic]}, not sensor_msgs/msg/CameraInfo")
         try:
             got = intrinsics_from_info(info, (expected.min_depth, expected.max_depth))
-            check_intrinsics(topics.info, got, expected)
+            check_intrinsics(info_topic, got, expected)
             return Unprojector(got, info.distortion_model, tuple(float(x) for x in info.d))
         except CameraMismatch as exc:
             raise ReplayError(f"{self.path}: {exc}") from exc
