@@ -193,6 +193,8 @@ def test_the_tracking_process_takes_every_sensors_frame_as_the_loops_own_process
     finally:
         runner.close()
     assert len(got) == len(want) == len(frames) and got[0].error is None
+    # the start's event line says whether the load check runs this descent
+    assert "load check on: the pallet's own surfaces pin its pitch to" in got[0].started.describe()
     for g, w in zip(got[1:], want[1:]):
         assert g.estimate.sensors == ("mast", "guard") and g.estimate.missing is None
         assert g.estimate.valid and math.isfinite(g.estimate.load_shift)  # the guard's view judged the load

@@ -111,6 +111,19 @@ def supersede(queued: TrackingJob | None, job: TrackingJob) -> TrackingJob:
     return job
 
 
+@dataclass(frozen=True)
+class Started:
+    """What a start gave (the pallet's placement) and notes on it for the event log (the
+    load check's state, with several sensors)."""
+
+    placement: object
+    notes: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        head = self.placement.describe() if hasattr(self.placement, "describe") else ""
+        return "; ".join(x for x in (head, *self.notes) if x)
+
+
 def run_job(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[TrackingEstimate | None, str | None, bool, float, object, object]:
     """Run one job through ``tracker``; ``started``: whether the tracker has started.
 
@@ -125,7 +138,12 @@ def run_job(tracker: TrackerLike, job: TrackingJob, started: bool) -> tuple[Trac
     frames = job.sensor_frames() if hasattr(tracker, "update_frames") and (job.others or f.sensor != "camera") else None
     if job.kind == "start":
         try:
-            start_result = tracker.start(f.points_C, job.state) if frames is None else tracker.start_frames(frames)
+            if frames is None:
+                start_result = tracker.start(f.points_C, job.state)
+            else:
+                placement = tracker.start_frames(frames)
+                layer = getattr(tracker, "pallet_layer", None)  # the load check, when it is on
+                start_result = Started(placement, (layer.describe(),) if layer is not None else ())
             started = True
         except ValueError as exc:  # too few points in the pallet's box, a bad first frame
             err, started = f"tracking could not start: {exc}", False

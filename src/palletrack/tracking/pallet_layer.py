@@ -145,6 +145,12 @@ class PalletLayer:
     predicted_pitch_std: float
     reason: str | None = None
 
+    def describe(self) -> str:
+        """One line for an event log: whether the load check runs this descent, and why not."""
+        if self.reference is None:
+            return f"load check off: {self.reason}"
+        return f"load check on: the pallet's own surfaces pin its pitch to {math.degrees(self.predicted_pitch_std):.3f} deg"
+
     def keep(self, points_C: np.ndarray, T_C_P: np.ndarray) -> np.ndarray:
         """The (N, 3) points in C (the pallet at ``T_C_P``) outside the load's footprint."""
         if points_C.shape[0] == 0:
