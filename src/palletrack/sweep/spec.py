@@ -29,13 +29,16 @@ that parameter's value), ``snap: physics_period`` (a rate is moved to the neares
 period is a whole number of physics steps, ``sim.physics_hz / round(sim.physics_hz / rate)``).
 
 Every key must be a key of the config tree (``palletrack config`` prints them): a key that
-is not is an error naming it, before anything is drawn.
+is not is an error naming it, before anything is drawn. A fault of one of ``sensors:``,
+``sim.faults.sensors.<name>.dropout_s`` (``freeze_s``, ``xyz_error_m``, ``rpy_error_deg``),
+is a key too; the config loader checks the name when the run is drawn.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -95,6 +98,9 @@ WORKER_OVERRIDES: Mapping[str, Any] = {
     "sim.camera.backend": "renderer",
 }
 SNAP_MODES = ("physics_period",)
+#: A fault of one sensor of ``sensors:`` (``sim.faults.sensors.<name>.<field>``): keys the
+#: default tree cannot list (it has no sensors); the draw's validation checks the name.
+_SENSOR_FAULT_KEY = re.compile(r"^sim\.faults\.sensors\.[A-Za-z][A-Za-z0-9_]*\.(dropout_s|freeze_s|xyz_error_m|rpy_error_deg)$")
 _TOP_KEYS = {"version", "seed", "runs", "run_time_limit_s", "scenario", "controller", "parameters", "faults"}
 
 
@@ -287,7 +293,7 @@ def _parameter(
     key: str, raw: Any, where: str, keys: frozenset[str], earlier: Mapping[str, Parameter], problems: list[str]
 ) -> Parameter | None:
     n0 = len(problems)
-    if key not in keys:
+    if key not in keys and not _SENSOR_FAULT_KEY.match(key):
         problems.append(f"{where}: not a config key (see `palletrack config`)")
         return None
     if isinstance(raw, dict):
