@@ -486,3 +486,16 @@ def test_the_report_counts_load_check_halts_by_whether_the_load_leaned(tmp_path)
     # a sweep without leaning loads or a load check has no such section
     plain_rows = [{**r, "values": template["values"], "record": template["record"]} for r in rows[:1]]
     assert "## Loads that lean" not in report_markdown(read_meta(tmp_path), plain_rows)
+
+
+def test_a_fault_of_one_listed_sensor_is_a_spec_key_and_its_name_is_checked_when_drawn(cfg):
+    head = MINI.split("parameters:")[0]
+    ok = head + ("parameters:\n  sensors: {fixed: [{name: mast, kind: depth_camera, mount: {link: inr, xyz_m: [0.05, 0.0, 2.2]}}]}\n"
+                 "faults:\n  mast_dropout:\n    probability: 1.0\n"
+                 "    set: {sim.faults.sensors.mast.dropout_s: {window: {start: [1, 2], length: [0.5, 1]}}}\n")
+    d = draw_run(parse_spec(ok), cfg, 0)
+    assert d.fault == "mast_dropout" and 1.0 <= d.values["sim.faults.sensors.mast.dropout_s"][0] <= 2.0
+    with pytest.raises(SpecError, match=r"sim.faults.sensors.mast.blink_s: not a config key"):
+        parse_spec(ok.replace("mast.dropout_s", "mast.blink_s"))
+    with pytest.raises(SpecError, match="sim.faults.sensors.side: no such sensor"):
+        draw_run(parse_spec(ok.replace("sensors.mast.dropout_s", "sensors.side.dropout_s")), cfg, 0)
