@@ -205,7 +205,9 @@ def _arm(link: TruckLink, source: DepthSource, offset: ClockOffset, clock: Scale
             if faults:
                 missing.append(f"the truck reports {faults}")
             if not frame_seen:
-                missing.append(f"no depth frame from {source.name} ({source.stats()})")
+                silent = getattr(source, "waiting_for", None)  # several sensors: those that sent nothing
+                who = f"sensor {', '.join(silent)} of {source.name}" if silent else source.name
+                missing.append(f"no depth frame from {who} ({source.stats()})")
             raise SetupError(f"after {opts.connect_timeout_s:.0f} s: " + "; ".join(missing))
         next_t += PERIOD_S
         clock.sleep_until(next_t)
