@@ -1,9 +1,10 @@
 # Tall cartons seen by the mast camera and the guard camera (configs/mast-guard.yaml), some
-# leaning on their pallet: the load check (docs/tracker.md, "The load check") on scenarios it
-# was not tuned on. `palletrack sweep src/palletrack/configs/sweep-tall.yaml --out out/sweep-tall`
+# leaning on their pallet, some with a fault of the guard camera: the load check
+# (docs/tracker.md, "The load check") on scenarios it was not tuned on.
+# `palletrack sweep src/palletrack/configs/sweep-tall.yaml --out out/sweep-tall`
 version: 1
 seed: 14
-runs: 100
+runs: 160
 run_time_limit_s: 1500
 scenario: {fixed: tall-carton-1.2}
 controller: {fixed: proposed}
@@ -33,3 +34,17 @@ parameters:
   sim.sensors.reach_noise_m: {uniform: [0.0, 0.002], digits: 5}
   sim.sensors.tilt_noise_deg: {uniform: [0.0, 0.05], digits: 4}
   sim.contact.tine_friction: {uniform: [0.25, 0.6], digits: 3}
+
+faults:                        # at most one per run: 40 % of the runs have one
+  guard_dropout:               # the guard camera sends nothing for a while
+    probability: 0.1
+    set: {sim.faults.sensors.guard.dropout_s: {window: {start: [0.5, 4.0], length: [0.5, 3.0]}, digits: 2}}
+  guard_freeze:                # it repeats its last cloud, new stamps
+    probability: 0.1
+    set: {sim.faults.sensors.guard.freeze_s: {window: {start: [0.5, 4.0], length: [0.5, 3.0]}, digits: 2}}
+  guard_turned:                # it is turned up to 1 deg about each axis from where the config puts it
+    probability: 0.1
+    set: {sim.faults.sensors.guard.rpy_error_deg: {uniform: [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]], digits: 2}}
+  guard_moved:                 # it sits up to 1 cm off along each axis
+    probability: 0.1
+    set: {sim.faults.sensors.guard.xyz_error_m: {uniform: [[-0.01, -0.01, -0.01], [0.01, 0.01, 0.01]], digits: 4}}
