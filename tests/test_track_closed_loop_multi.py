@@ -3,6 +3,7 @@ sensor's frames, the controller pairs each with the fork state at its own stamp,
 tall load goes down without drag with a mast camera and a chassis camera."""
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +115,36 @@ def test_controller_pairs_each_sensor_frame_with_the_fork_state_at_its_own_stamp
         assert f.state.tilt == pytest.approx(math.radians(-1.0) * t)
     assert ctl.mem.rejections.get("old frame") == 1
     assert [f.sensor for f in job.sensor_frames()] == ["mast", "chassis", "lidar"]
+
+
+def test_a_frozen_or_stale_other_sensor_is_left_out_and_a_frame_riding_along_again_is_not():
+    """Another sensor's frames are judged on their own stream: one that repeats its previous
+    cloud with a new stamp (a frozen camera) is left out, and so is that frame when it rides
+    along with the next main frame; a good frame riding along again is used again."""
+    kin = make_kinematics(load_config())
+    runner = _Jobs()
+    ctl = UnloadController(ControllerParams(switch_debounce=0.0), kin, None, runner)
+    state = ForkState(reach=0.0, fork_height=1.0, tilt=0.0, limit_switch=True, odometry=0.0)
+    rng = np.random.default_rng(0)
+    mast = lambda: rng.normal(size=(4, 3))  # noqa: E731 - fresh noise: never frozen
+    guard = rng.normal(size=(4, 3))
+    t = 0.0
+    for k in range(3):
+        ctl.step(t, replace(state, stamp=t), None)
+        t += 0.02
+    sent = [(0.04, (Frame(guard, 0.04, "guard", 0),)),  # used
+            (0.08, (Frame(guard, 0.04, "guard", 0),)),  # the same frame riding along: used again
+            (0.12, (Frame(guard.copy(), 0.12, "guard", 1),)),  # a new stamp, the same cloud: frozen
+            (0.16, (Frame(guard.copy(), 0.12, "guard", 1),))]  # the frozen frame riding along
+    for stamp, others in sent:
+        while t < stamp + 0.02 - 1e-9:
+            ctl.step(t, replace(state, stamp=t), None)
+            t += 0.02
+        ctl.step(t, replace(state, stamp=t), Frame(mast(), stamp, "mast", 0, others))
+        t += 0.02
+    assert [[o.sensor for o in j.others] for j in runner.jobs] == [["guard"], ["guard"], [], []]
+    assert ctl.mem.rejections.get("guard frame") == 2
+    assert any("guard frame identical to its previous one (sensor frozen)" in e for _, e in ctl.events)
 
 
 @pytest.mark.slow

@@ -9,7 +9,9 @@ A state or frame is **rejected** (not used; the reason is reported) when its sta
 finite, lies in the future, is not newer than the previous one (replayed, duplicated,
 reordered), or — for frames — is older than ``max_frame_age`` on arrival, or is the very
 same image as the previous frame (a frozen camera repeats its last image with new
-stamps; real depth noise never repeats). Rejections feed the watchdogs: a stream that only
+stamps; real depth noise never repeats). With several sensors each other sensor's frames
+are judged on their own stream the same way (:meth:`InputGate.other_frame`): a frozen or
+stale one is left out of the estimate (which names it missing). Rejections feed the watchdogs: a stream that only
 delivers rejected data goes stale and the controller halts, naming the last rejection.
 
 A **malformed** frame (not an array of float points shaped (H, W, 3) or (N, 3)) is a
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -60,6 +62,8 @@ class InputGate:
     last_state_stamp: float = -math.inf
     last_frame_stamp: float = -math.inf
     _last_print: bytes | None = None
+    # several sensors: per sensor, its newest frame's (stamp, fingerprint, verdict)
+    _sensor_frames: dict = field(default_factory=dict)
 
     def state(self, state: ForkState, now: float) -> tuple[ForkState | None, str | None]:
         """The state stamped on the controller clock (receive time ``now`` if it has no
@@ -90,9 +94,33 @@ class InputGate:
         fp = _fingerprint(frame.points_C)
         self.last_frame_stamp = st
         if fp == self._last_print:
-            return "camera frame identical to the previous one (camera frozen)"
+            self._sensor_frames[frame.sensor] = (st, fp, "camera frame identical to the previous one (camera frozen)")
+            return self._sensor_frames[frame.sensor][2]
         self._last_print = fp
+        self._sensor_frames[frame.sensor] = (st, fp, None)
         return None
+
+    def other_frame(self, frame: Frame, now: float) -> str | None:
+        """Another sensor's frame delivered with the main one (several sensors): None if it
+        may be used, else why not. Its own stream is judged: not older than its newest frame
+        already seen (one that rides along again keeps the verdict it had), not too old, and
+        not the very image of its previous frame (a frozen sensor)."""
+        st = frame.stamp
+        if not math.isfinite(st):
+            return f"{frame.sensor} frame with a non-finite stamp {st}"
+        if st > now + _FUTURE_SLACK:
+            return f"{frame.sensor} frame stamped {st - now:.3f} s in the future"
+        if now - st > self.max_frame_age:
+            return f"{frame.sensor} frame {now - st:.3f} s old (limit {self.max_frame_age:.3f} s)"
+        seen = self._sensor_frames.get(frame.sensor)
+        if seen is not None and st == seen[0]:
+            return seen[2]  # the same frame again
+        if seen is not None and st < seen[0]:
+            return f"{frame.sensor} frame older than its newest (stamp {st:.3f} < {seen[0]:.3f})"
+        fp = _fingerprint(frame.points_C)
+        why = f"{frame.sensor} frame identical to its previous one (sensor frozen)" if seen is not None and fp == seen[1] else None
+        self._sensor_frames[frame.sensor] = (st, fp, why)
+        return why
 
 
 @dataclass

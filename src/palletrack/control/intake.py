@@ -114,7 +114,7 @@ class InputIntake:
         with the fork state at its own stamp; one the history cannot place is left out."""
         out = []
         for o in frame.others:
-            problem = malformed_frame(o)
+            problem = malformed_frame(o) or self.gate.other_frame(o, now)
             st = self.history.at(o.stamp) if problem is None else None
             if st is None:
                 self._reject(now, f"{o.sensor} frame", problem or f"no truck state at the frame's time {o.stamp:.3f} s")
