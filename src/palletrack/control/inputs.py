@@ -83,12 +83,9 @@ class InputGate:
     def frame(self, frame: Frame, now: float) -> str | None:
         """None if the frame is accepted, else why it was rejected."""
         st = frame.stamp
-        if not math.isfinite(st):
-            return f"camera frame with a non-finite stamp {st}"
-        if st > now + _FUTURE_SLACK:
-            return f"camera frame stamped {st - now:.3f} s in the future"
-        if now - st > self.max_frame_age:
-            return f"camera frame {now - st:.3f} s old (limit {self.max_frame_age:.3f} s)"
+        why = self._stamp_problem("camera", st, now)
+        if why is not None:
+            return why
         if st <= self.last_frame_stamp:
             return f"camera frame not newer than the last one (stamp {st:.3f} <= {self.last_frame_stamp:.3f})"
         fp = _fingerprint(frame.points_C)
@@ -100,18 +97,25 @@ class InputGate:
         self._sensor_frames[frame.sensor] = (st, fp, None)
         return None
 
+    def _stamp_problem(self, who: str, st: float, now: float) -> str | None:
+        """A frame stamp that is not finite, in the future or too old on arrival."""
+        if not math.isfinite(st):
+            return f"{who} frame with a non-finite stamp {st}"
+        if st > now + _FUTURE_SLACK:
+            return f"{who} frame stamped {st - now:.3f} s in the future"
+        if now - st > self.max_frame_age:
+            return f"{who} frame {now - st:.3f} s old (limit {self.max_frame_age:.3f} s)"
+        return None
+
     def other_frame(self, frame: Frame, now: float) -> str | None:
         """Another sensor's frame delivered with the main one (several sensors): None if it
         may be used, else why not. Its own stream is judged: not older than its newest frame
         already seen (one that rides along again keeps the verdict it had), not too old, and
         not the very image of its previous frame (a frozen sensor)."""
         st = frame.stamp
-        if not math.isfinite(st):
-            return f"{frame.sensor} frame with a non-finite stamp {st}"
-        if st > now + _FUTURE_SLACK:
-            return f"{frame.sensor} frame stamped {st - now:.3f} s in the future"
-        if now - st > self.max_frame_age:
-            return f"{frame.sensor} frame {now - st:.3f} s old (limit {self.max_frame_age:.3f} s)"
+        why = self._stamp_problem(frame.sensor, st, now)
+        if why is not None:
+            return why
         seen = self._sensor_frames.get(frame.sensor)
         if seen is not None and st == seen[0]:
             return seen[2]  # the same frame again
