@@ -499,3 +499,11 @@ def test_a_fault_of_one_listed_sensor_is_a_spec_key_and_its_name_is_checked_when
         parse_spec(ok.replace("mast.dropout_s", "mast.blink_s"))
     with pytest.raises(SpecError, match="sim.faults.sensors.side: no such sensor"):
         draw_run(parse_spec(ok.replace("sensors.mast.dropout_s", "sensors.side.dropout_s")), cfg, 0)
+
+
+def test_a_run_reports_the_code_its_worker_imported(cfg):
+    from palletrack.sweep.execute import execute
+    from palletrack.sweep.provenance import code_version
+
+    out = execute(fake_run, draw_run(parse_spec(MINI), cfg, 0).task)
+    assert out["code"] == code_version() and out["outcome"] != "error"

@@ -73,6 +73,9 @@ def execute(run_fn: RunFn, task: RunTask) -> dict[str, Any]:
     """Run one task; never raises for a failure of the run itself."""
     for k, v in WORKER_ENV.items():
         os.environ.setdefault(k, v)
+    from .provenance import code_version
+
+    code = code_version()  # of the checkout this worker imported (cached at its first run)
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         record = run_fn(task)
@@ -93,4 +96,5 @@ def execute(run_fn: RunFn, task: RunTask) -> dict[str, Any]:
     # measure of what a run costs than its wall time
     out["cpu_time_s"] = round(time.process_time() - c0, 3)
     out["worker"] = _worker_id()
+    out["code"] = code
     return out

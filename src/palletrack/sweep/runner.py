@@ -105,7 +105,7 @@ def make_row(draw: DrawnRun, result: Mapping[str, Any], spec: SweepSpec, backend
         "cpu_time_s": result.get("cpu_time_s"),
         "worker": result.get("worker"),
         "backend": backend,
-        "code": code_version(),
+        "code": result.get("code") or code_version(),  # what the worker imported
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     })
 
