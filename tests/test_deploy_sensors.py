@@ -200,3 +200,19 @@ def test_the_tracking_process_takes_every_sensors_frame_as_the_loops_own_process
         assert g.estimate.valid and math.isfinite(g.estimate.load_shift)  # the guard's view judged the load
         assert g.estimate.relative_tilt == w.estimate.relative_tilt  # bit for bit
         assert g.estimate.load_shift == w.estimate.load_shift
+
+
+def test_a_faster_camera_does_not_wait_for_a_slower_one_between_its_frames():
+    # the mast at 10 Hz, the guard at 5 Hz (both measured from their stamps): the mast frames
+    # between two guard frames go at once, with the guard's last riding along
+    arrivals = [(0.02, "mast", 0.0), (0.04, "guard", 0.0), (0.12, "mast", 0.1), (0.22, "mast", 0.2), (0.24, "guard", 0.2),
+                (0.32, "mast", 0.3), (0.42, "mast", 0.4), (0.44, "guard", 0.4), (0.52, "mast", 0.5)]
+    out, _ = _play(arrivals, until=0.6)
+    assert out == [(0.04, ("mast", 0.0, [("guard", 0.0)])),
+                   # the guard's period not measured yet (one frame): the configured 30 Hz, so it
+                   # is waited for (16 ms) and its frame is too old to ride along
+                   (0.14, ("mast", 0.1, [])),
+                   (0.24, ("mast", 0.2, [("guard", 0.2)])),
+                   (0.32, ("mast", 0.3, [("guard", 0.2)])),  # at once: no guard frame is due at 0.3
+                   (0.44, ("mast", 0.4, [("guard", 0.4)])),  # waited 20 ms for the guard's of 0.4
+                   (0.52, ("mast", 0.5, [("guard", 0.4)]))]

@@ -102,8 +102,9 @@ class BundledSources:
                 self._keep_newest()
             return None
         newest = max(f.stamp for f in self._held)
-        have = {f.sensor: f.stamp for f in self._held}
-        complete = all(n in have and have[n] >= newest - 0.5 * self.period(n) for n in self.sources)
+        # every sensor has a frame of this instant (held now or handed over already: a slower
+        # sensor's last frame still rides along) within half its period
+        complete = all(self._stamps[n][-1] >= newest - 0.5 * self.period(n) for n in self.sources)
         if not complete and now - self._held_since < self.wait * min(self.period(n) for n in self.sources):
             return None
         for name in self.sources:
