@@ -33,7 +33,7 @@ from ..config import Config
 from ..control import ForkCommand, Phase, ThreadedRunner, make_controller
 from ..kinematics import make_camera, make_kinematics
 from ..link import TruckLink, TruckStatus, parse_address, to_fork_state
-from ..tracking import make_multi_tracker, make_tracker
+from ..tracking import make_config_tracker
 from .camera import CameraMismatch, ClockOffset, DepthSource, parse_camera_spec
 from .clock import LOOP_NICE, ScaledClock, raise_loop_priority
 from .errors import SetupError
@@ -138,7 +138,7 @@ def run_on_truck(cfg: Config, opts: RunOptions, log: Callable[[str], None] | Non
             runner = ProcessRunner(cfg, clock=clock.now)
             tracker = runner.tracker
         else:
-            tracker = make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
+            tracker = make_config_tracker(cfg)
             runner = ThreadedRunner(tracker, clock=clock.now)
         kin = make_kinematics(cfg)
         ctl = make_controller(cfg, opts.controller, tracker=tracker, kinematics=kin, runner=runner)

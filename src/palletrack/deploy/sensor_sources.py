@@ -107,8 +107,7 @@ class BundledSources:
         complete = all(self._stamps[n][-1] >= newest - 0.5 * self.period(n) for n in self.sources)
         if not complete and now - self._held_since < self.wait * min(self.period(n) for n in self.sources):
             return None
-        for name in self.sources:
-            self._bundler.periods[name] = self.period(name)
+        self._bundler.use_periods({name: self.period(name) for name in self.sources})
         bundle = self._bundler.add(self._held)
         self._held, self._held_since = [], None
         if bundle is not None:

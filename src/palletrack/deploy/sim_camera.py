@@ -120,7 +120,6 @@ class CameraPublisher:
         self._pub_info.undeclare()
 
 
-
 def make_publishers(env, session, encoding: str, clock: ScaledClock) -> list[CameraPublisher]:
     """A publisher per depth camera of the environment's config: the mast camera alone on
     ``link.image_topic``, or every sensor of ``sensors:`` on its topic (its MJCF camera,

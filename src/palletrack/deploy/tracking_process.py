@@ -53,16 +53,11 @@ def start_deaf_to_ctrl_c(proc: mp.Process) -> None:
         signal.signal(signal.SIGINT, old)
 
 
-def _tracker(cfg):
-    """The config's tracker: every sensor of ``sensors:``, or the mast camera alone."""
-    from ..tracking import make_multi_tracker, make_tracker
-
-    return make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
-
-
 def _worker(conn, cfg) -> None:
     """The tracking process: jobs in (the frames in shared memory), results out."""
-    tracker = _tracker(cfg)
+    from ..tracking import make_config_tracker
+
+    tracker = make_config_tracker(cfg)
     started = False
     slots: dict[str, shared_memory.SharedMemory] = {}
 
@@ -97,7 +92,9 @@ class ProcessRunner:
     ``cfg`` in a spawn-started process; ``clock`` is the controller's monotonic clock."""
 
     def __init__(self, cfg, clock: Callable[[], float] = time.monotonic, start_timeout_s: float = 60.0):
-        self.tracker = _tracker(cfg)
+        from ..tracking import make_config_tracker
+
+        self.tracker = make_config_tracker(cfg)
         self.clock = clock
         self.dropped = 0
         self._cv = threading.Condition()

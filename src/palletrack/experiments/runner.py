@@ -18,7 +18,7 @@ import numpy as np
 from ..config import Config, config_to_yaml
 from ..control import ScheduledRunner, make_controller
 from ..kinematics import make_kinematics
-from ..tracking import make_multi_tracker, make_tracker
+from ..tracking import make_config_tracker
 from .estimates import EstimateLog, EstimateRecorder
 from .plots import plot_run, plot_summary
 from .records import RunRecord, classify, phase_times
@@ -69,7 +69,7 @@ def run_scenario(
     cfg = env.cfg
     kin = make_kinematics(cfg)
     # sensors: listed -> every sensor's frames feed one multi-sensor tracker; else the mast camera
-    tracker = make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
+    tracker = make_config_tracker(cfg)
     # tracking runs off the control loop; its result is ready sim.tracker_latency_s after the
     # frame (or the measured compute time when that is null) while the physics goes on
     runner = ScheduledRunner(tracker, cfg.sim.tracker_latency_s)

@@ -134,11 +134,7 @@ def _replay_frames(bag, frames, states, unproject, tracker, truth, report, histo
     states = sorted(states, key=lambda ts: ts[0])
     i = 0
     for log_ns, img in frames:
-        while i < len(states) and states[i][0] <= log_ns:  # what had arrived when the frame did
-            s = states[i][1]
-            if history.newest is None or s.stamp > history.newest.stamp:
-                history.add(s)
-            i += 1
+        i = _arrived(history, states, i, log_ns)
         t = stamp_s(img)
         key = stamp_ns(t)
         state = history.at(t)
@@ -156,6 +152,17 @@ def _replay_frames(bag, frames, states, unproject, tracker, truth, report, histo
         est = tracker.update(points, state, prior_T_o_pallet=prior(state))
         prior.seen(state, est)
         report.rows.append(_row(key, est, state, truth, recorded=recorded.get(key)))
+
+
+def _arrived(history, states: list, i: int, log_ns: int) -> int:
+    """The states logged by ``log_ns`` (what had arrived when a frame did), from ``states[i]``
+    on, into ``history`` (newer ones only, as the controller's gate); the next index."""
+    while i < len(states) and states[i][0] <= log_ns:
+        s = states[i][1]
+        if history.newest is None or s.stamp > history.newest.stamp:
+            history.add(s)
+        i += 1
+    return i
 
 
 class _Prior:
@@ -221,11 +228,7 @@ def _replay_sensors(path, cfg, topics: TopicMap, joints, truth: dict, report) ->
             _, _, name, msg, decode = arrivals[j]
             group.append(Frame(decode(msg), stamp_s(msg), name))
             j += 1
-        while i < len(states) and states[i][0] <= log_ns:  # what had arrived by then
-            s = states[i][1]
-            if history.newest is None or s.stamp > history.newest.stamp:
-                history.add(s)
-            i += 1
+        i = _arrived(history, states, i, log_ns)
         bundle = bundler.add(group)
         if bundle is None:
             continue

@@ -54,6 +54,7 @@ __all__ = [
     "MultiSensorTracker",
     "SensorFrame",
     "make_multi_tracker",
+    "make_config_tracker",
     "TrackerNotStarted",
     "TooFewPoints",
     "CropSettings",
@@ -145,6 +146,12 @@ def make_multi_tracker(cfg) -> MultiSensorTracker:
     from ..kinematics import make_kinematics, make_sensors
 
     return MultiSensorTracker(make_kinematics(cfg), make_sensors(cfg), pallet_layer=pallet_layer_params(cfg), **tracker_kwargs(cfg))
+
+
+def make_config_tracker(cfg):
+    """The tracker a config asks for: with ``sensors:`` listed a :class:`MultiSensorTracker`
+    on all of them, else the mast camera's :class:`PalletTracker` (:func:`make_tracker`)."""
+    return make_multi_tracker(cfg) if cfg.sensors else make_tracker(cfg)
 
 
 def pallet_layer_params(cfg) -> PalletLayerParams:

@@ -58,6 +58,10 @@ class FrameBundler:
         self._delivered: dict[str, Frame] = {}
         self._last_stamp = float("-inf")
 
+    def use_periods(self, periods: dict[str, float]) -> None:
+        """Each sensor's frame period from now on (a truck's measured ones)."""
+        self.periods.update(periods)
+
     def reset(self) -> None:
         self._delivered.clear()
         self._last_stamp = float("-inf")
