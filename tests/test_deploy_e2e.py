@@ -278,7 +278,9 @@ def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch, tmp_
     assert pair.truck.wait(60) == 0, pair.logs()
     res, summary = pair.results(), pair.run_summary()
     why = (res["halt_reason"], summary, pair.logs())
-    assert res["outcome"] == "halted" and res["drag_mm"] == 0.0 and res["episode"]["truck_travel_m"] == 0.0, why
+    # from the simulator's truth: the truck never backed out, the pallet never slid on the floor
+    assert res["outcome"] == "halted" and res["episode"]["truck_travel_m"] == 0.0, why
+    assert res["episode"]["max_displacement_m"] < 0.005, why
     assert "load" in summary["reason"] and "moved on the pallet" in summary["reason"], why
     assert set(res["truck_sim"]["sensors"]) == {"mast", "guard"}, why
     assert summary["tracking"]["load_check_judged"] >= 3, why  # the guard camera's frames were there

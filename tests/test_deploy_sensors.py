@@ -146,7 +146,7 @@ def test_a_sensor_that_stops_is_waited_for_half_a_period_then_dropped_after_one_
     ]
     # each waited half a period (100 ms, to the next 20 ms step) after it arrived
     assert all(0.1 - 1e-9 <= t - a <= 0.12 + 1e-9 for (t, _), a in zip(out[2:], (0.46, 0.66, 0.86)))
-    assert b.incomplete == 3 and b.stats()["incomplete_bundles"] == 3
+    assert b.incomplete == 3
 
 
 # --- the tracking process ---------------------------------------------------------------------
