@@ -173,3 +173,22 @@ def test_a_required_load_check_that_cannot_be_built_stops_the_start(rig):
     frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=2, size=(1.0, 1.0, 1.2))
     strict.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in ("mast", "guard")])
     assert strict.started and strict.pallet_layer.reference is not None
+
+
+def test_the_layer_kept_at_start_is_smoothed_as_the_updates_crops_are(rig):
+    """The layer's start points go through the same edge-aware depth smoothing as every
+    update's crop: a layer of raw points against smoothed ones put a rigid load's shift up
+    to 0.23 deg in the simulator where 0.14 deg remain (bench/load_shift.py). On the deck's
+    top the smoothed layer scatters about its plane well under the raw noise."""
+    cfg, kin, sensors = rig
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=2, size=(1.0, 1.0, 1.2))
+    pick = [s for n in ("mast", "guard") for s in sensors if s.name == n]
+
+    def deck_scatter(overrides):
+        tracker = MultiSensorTracker(kin, pick, **tracker_kwargs(load_config(overrides={"sensors": [MAST, CHASSIS, GUARD], **overrides})))
+        tracker.start_frames([SensorFrame(s.name, clouds[0][s.name], frames[0].state) for s in pick])
+        z = tracker.pallet_layer.reference.points_P[:, 2]
+        return float(np.std(z[np.abs(z) < 0.01]))
+
+    raw = deck_scatter({"tracker.denoise_jump_m": 0.0})
+    assert deck_scatter({}) < 0.75 * raw, raw  # 0.62 smoothed; 1.0 when the start kept raw points

@@ -225,7 +225,11 @@ class MultiSensorTracker(PalletTracker):
         T_P_C0 = se3.invert(ref.T_C0_P)
         parts = []
         for i in inputs:
-            pts = _to_C(self._off_tines(_crop(i, box_fork.expressed_in(i.T_S_fork, "S", check=False)), i.T_S_fork), i.T_C_S)
+            # every point in the box, smoothed as the updates' crops are (``_crops``): a
+            # layer of raw points against denoised ones put a rigid load's shift up to
+            # 0.23 deg where 0.14 remain (bench/load_shift.py)
+            pts, _ = _sample(i, box_fork.expressed_in(i.T_S_fork, "S", check=False), i.frame.points.size, self._rng, c.denoise, 1.0)
+            pts = _to_C(self._off_tines(pts, i.T_S_fork), i.T_C_S)
             pts = pts[footprint.clear(se3.transform_points(T_P_C0, pts))] if pts.shape[0] else pts
             parts.append(downsample(pts, p.num_points, self._rng))
         b = [x for x in self._baselines.values() if math.isfinite(x.rmse)]
