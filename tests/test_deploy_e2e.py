@@ -266,24 +266,23 @@ MAST_GUARD = ["--config", str(Path(__file__).resolve().parents[1] / "src" / "pal
 
 
 @pytest.mark.slow
-def test_two_cameras_over_the_link_halt_a_leaning_load_without_drag(launch, tmp_path):
+def test_two_cameras_over_the_link_unload_a_leaning_load_on_the_pallets_own_surfaces(launch, tmp_path):
     """tall-carton-lean (a 1.5 m carton leaning back 1 deg during the descent) with the guard
     camera's frames on their own topic: ``run`` bundles them with the mast camera's, the load
-    check halts the descent, the fork never withdraws (the simulator's truth); ``--record``
-    keeps both cameras' frames."""
+    check sees the load move and the estimates become fits of the pallet's own surfaces; the
+    unload completes with the fork parallel to the pallet, not to the load (the simulator's
+    truth); ``--record`` keeps both cameras' frames."""
     pytest.importorskip("rosbags")
     bag_path = tmp_path / "two"
     pair = launch("tall-carton-lean", truck_args=MAST_GUARD, run_args=[*MAST_GUARD, "--record", str(bag_path)])
-    assert pair.run.wait(120) == 1, pair.logs()  # halted
-    assert pair.truck.wait(60) == 0, pair.logs()
-    res, summary = pair.results(), pair.run_summary()
-    why = (res["halt_reason"], summary, pair.logs())
-    # from the simulator's truth: the truck never backed out, the pallet never slid on the floor
-    assert res["outcome"] == "halted" and res["episode"]["truck_travel_m"] == 0.0, why
-    assert res["episode"]["max_displacement_m"] < 0.005, why
-    assert "load" in summary["reason"] and "moved on the pallet" in summary["reason"], why
+    res = _assert_completed(pair)
+    summary = pair.run_summary()
+    why = (summary, pair.logs())
+    assert res["drag_mm"] < 1.0 and abs(res["final_true_relative_tilt_deg"]) <= 0.25, why  # the mast alone: 0.94 deg
+    assert any("the load moved on its pallet" in e["event"] for e in summary["events"]), why
     assert set(res["truck_sim"]["sensors"]) == {"mast", "guard"}, why
-    assert summary["tracking"]["load_check_judged"] >= 3, why  # the guard camera's frames were there
+    t = summary["tracking"]
+    assert t["pallet_surface_estimates"] >= 0.5 * t["estimates"] and t["max_load_shift_deg"] > 0.5, why
     from rosbags.highlevel import AnyReader
 
     with AnyReader([bag_path]) as reader:

@@ -209,15 +209,20 @@ def test_tall_load_keeps_tracking_when_the_mast_camera_drops_out():
 
 
 @pytest.mark.slow
-def test_a_carton_leaning_on_its_pallet_halts_with_the_guard_camera_and_fools_the_mast_alone():
+def test_a_carton_leaning_on_its_pallet_is_unloaded_on_the_pallets_own_surfaces_with_the_guard_camera():
     """tall-carton-lean: the 1.5 m carton leans back 1 deg on its pallet while the fork
     lowers (physics: a hinged body on a servo). Outcomes from the simulator's truth."""
     from palletrack.experiments.runner import run_scenario
 
     guard = run_scenario(load_config(MAST_GUARD), "tall-carton-lean").record
-    assert guard.outcome == "halted" and "load: " in guard.halt_reason and "moved on the pallet" in guard.halt_reason
-    assert guard.drag_mm <= 5.0
+    # the guard camera sees the deck beside the load: once the joint fit leans off it, the
+    # estimates are fits of the pallet's own surfaces, within the tracker's 0.1 deg
+    assert guard.outcome == "completed" and guard.drag_mm < 1.0, (guard.outcome, guard.halt_reason)
+    assert abs(guard.final_true_relative_tilt_deg) <= 0.25
+    assert guard.max_tilt_error_deg < 0.10 and guard.pallet_surface_estimates >= 30 and guard.invalid_estimates == 0
+    assert any("the load moved on its pallet" in e for _, e in guard.events)
     # the mast camera alone cannot see the lean: its estimates follow the load, and it finishes
     # with the fork about 1 deg off the pallet while its estimate says parallel
     alone = run_scenario(load_config(), "tall-carton-lean").record
     assert abs(alone.final_true_relative_tilt_deg) > 0.5 and abs(alone.final_estimated_relative_tilt_deg) < 0.25
+    assert alone.max_tilt_error_deg > 0.5

@@ -83,37 +83,43 @@ def test_the_load_footprint_drops_what_stands_on_the_deck_and_keeps_the_deck_aro
 
 
 @pytest.mark.parametrize("start_height", [pytest.param(0.3, marks=pytest.mark.slow), pytest.param(0.8, marks=pytest.mark.slow), 1.4])
-def test_with_the_guard_camera_a_leaning_load_gives_no_valid_estimate_off_by_a_quarter_degree(rig, start_height):
+def test_with_the_guard_camera_a_leaning_load_is_tracked_on_the_pallets_own_surfaces_within_a_tenth_degree(rig, start_height):
     frames, clouds, leans = _leaning(rig, "box", 1.0, start_height=start_height, size=(1.0, 1.0, 1.2))
     # the mast camera alone: its view of the pallet cannot pin the pallet's pitch apart from the load
     mast, alone = _track(rig, frames, clouds, ["mast"])
     assert mast.pallet_layer.reference is None and "pin its pitch" in mast.pallet_layer.reason
     assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(alone, frames[1:]) if e.valid) > 0.9
-    # with the camera high on the chassis: the lean is measured while it grows, then the estimates stop
-    both, est = _track(rig, frames, clouds, ["mast", "guard"])
+    # with the camera high on the chassis: once the joint fit leans off the pallet's own
+    # surfaces, the estimate is their fit, within the tracker's 0.1 deg
+    _, est = _track(rig, frames, clouds, ["mast", "guard"])
     valid = [(e, f, a) for e, f, a in zip(est, frames[1:], leans[1:]) if e.valid]
-    assert valid and max(abs(_tilt_error_deg(e, f)) for e, f, _ in valid) < 0.25
-    for e, _, a in valid:  # the joint fit leans with the load: load_shift is that lean, seen on the pallet's own surfaces
+    # the leaning box hides some of the deck's strip from the guard camera (most of it at 1.4 m, at the end)
+    assert len(valid) >= (6 if start_height < 1.0 else 4), [e.reason for e in est]
+    assert max(abs(_tilt_error_deg(e, f)) for e, f, _ in valid) < 0.10
+    for e, _, a in valid:  # load_shift is the lean, seen on the pallet's own surfaces
         assert abs(e.load_shift + a) < math.radians(0.1), (math.degrees(e.load_shift), math.degrees(a))
-    first = next(k for k, e in enumerate(est) if not e.valid)
-    assert "load: " in est[first].reason and "moved on the pallet" in est[first].reason
-    assert not any(e.valid for e in est[first:])  # and nothing after it passes
-    # the same load riding its pallet: every estimate valid, checked, accurate
+        assert (e.surfaces == "pallet") == (abs(e.load_shift) > math.radians(0.05)), (e.surfaces, math.degrees(e.load_shift))
+    assert valid[-1][0].surfaces == "pallet" and "the load has moved on the pallet" in valid[-1][0].integrity.checks[0].note
+    for e in est:  # a frame whose strip of deck is too hidden: said, not guessed
+        assert e.valid or "too imprecise" in e.reason or "integrity check failed" in e.reason, e.reason
+    # the same load riding its pallet: every estimate valid, checked, accurate, mostly a fit of
+    # pallet and load (the layer's scatter crosses the 0.05 deg takeover now and then)
     frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=start_height, size=(1.0, 1.0, 1.2))
     _, est = _track(rig, frames, clouds, ["mast", "guard"])
     assert all(e.valid and np.isfinite(e.load_shift) for e in est), [e.reason for e in est]
+    assert sum(e.surfaces == "pallet and load" for e in est) >= 5
     assert max(abs(math.degrees(e.load_shift)) for e in est) < 0.1
     assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:])) < 0.10
 
 
-def test_a_chassis_camera_at_the_pallets_front_catches_a_lean_at_a_low_lift(rig):
+def test_a_chassis_camera_at_the_pallets_front_tracks_a_leaning_load_at_a_low_lift(rig):
     frames, clouds, leans = _leaning(rig, "carton", 1.0)
     both, est = _track(rig, frames, clouds, ["mast", "chassis"])
     assert both.pallet_layer.reference is not None
-    # its view of the deck in front of the load is looser (std 0.005-0.02 deg, 25 of them the limit)
-    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:]) if e.valid) < 0.3
-    first = next(k for k, e in enumerate(est) if not e.valid)
-    assert "load: " in est[first].reason and not any(e.valid for e in est[first:])
+    # its view of the deck in front of the load is looser (std 0.005-0.02 deg)
+    assert all(e.valid for e in est), [e.reason for e in est]
+    assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(est, frames[1:])) < 0.10
+    assert est[-1].surfaces == "pallet" and abs(est[-1].load_shift + leans[-1]) < math.radians(0.2)
 
 
 def test_once_the_load_moved_a_frame_that_cannot_check_it_is_not_used(rig):
@@ -121,17 +127,18 @@ def test_once_the_load_moved_a_frame_that_cannot_check_it_is_not_used(rig):
     # frame 4, and the mast camera alone sees too little of the pallet to check the load
     frames, clouds, _ = _leaning(rig, "box", 0.7, size=(1.0, 1.0, 1.2), full_at=3)
     _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast", "guard"] if k <= 4 else ["mast"])
-    failed = [k for k, e in enumerate(est[:4]) if not e.valid and "load: " in e.reason]
+    failed = [k for k, e in enumerate(est[:4]) if any(c.name == "pallet" for c in e.integrity.checks)]
     assert len(failed) >= 2 and failed[1] == failed[0] + 1, [e.reason for e in est]  # twice in a row: the load moved
-    assert not any(e.valid for e in est[failed[0]:])
+    assert all(est[k].surfaces == "pallet" for k in failed) and est[failed[0]].valid  # on the pallet's own surfaces
     for e in est[4:]:
-        assert e.reason.startswith("the load moved on the pallet") and "no frame from guard" in e.reason, e.reason
+        assert not e.valid and e.reason.startswith("the load moved on the pallet") and "no frame from guard" in e.reason, e.reason
 
 
 def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
-    """The load sways 1 deg at one frame only: that frame is invalid, the checked ones after
-    it are valid, and so is a frame the load check cannot judge (the guard camera silent):
-    only failures in a row make the load count as moved."""
+    """The load sways 1 deg at one frame only: that frame's estimate is the pallet's own
+    surfaces', the ones after it are fits of pallet and load again, and so is a frame the
+    load check cannot judge (the guard camera silent): only failures in a row make the load
+    count as moved."""
     cfg, kin, sensors = rig
     p = cfg.pallet
     noise = DepthNoise.like_simulator(cfg)
@@ -142,8 +149,8 @@ def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     upright, swayed = leaning_load(box, 0.0, 2)[0], leaning_load(box, math.radians(1.0), 2)[1]
     clouds = sensor_clouds(kin, sensors, casters, pallet, frames, [swayed if k == 3 else upright for k in range(len(frames))])
     _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast"] if k == 7 else ["mast", "guard"])
-    assert not est[2].valid and "load: " in est[2].reason
-    assert all(e.valid for k, e in enumerate(est) if k != 2), [e.reason for e in est]
+    assert est[2].valid and est[2].surfaces == "pallet" and abs(_tilt_error_deg(est[2], frames[3])) < 0.10
+    assert all(e.valid and e.surfaces == "pallet and load" for k, e in enumerate(est) if k != 2), [e.reason for e in est]
     assert est[6].sensors == ("mast",) and not np.isfinite(est[6].load_shift)  # not checked, and still used
 
 

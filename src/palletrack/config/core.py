@@ -177,13 +177,16 @@ class TrackerConfig(ConfigModel):
     integrity_max_part_deg: float = Field(default=0.5, gt=0.0)
     # the load check (tracking.pallet_layer; MultiSensorTracker): the pallet's own surfaces
     # fitted apart from the load, where they pin its pitch to load_check_max_pitch_std_deg;
-    # a fit of pallet and load pitched more than max(load_check_min_shift_deg, load_check_sigmas
-    # x that fit's std) off it: the load moved on the pallet, and the estimate is invalid
+    # a fit of pallet and load pitched more than load_check_takeover_deg off it: the estimate
+    # is that fit of the pallet's own surfaces; more than max(load_check_min_shift_deg,
+    # load_check_sigmas x that fit's std) twice in a row: the load moved on the pallet, and
+    # from then on a frame whose pallet surfaces cannot be fitted is invalid
     load_check: bool = True
     load_check_points: int = Field(default=3000, ge=300)
     load_check_max_pitch_std_deg: float = Field(default=0.02, gt=0.0)
     load_check_min_shift_deg: float = Field(default=0.2, gt=0.0)
     load_check_sigmas: float = Field(default=25.0, gt=0.0)
+    load_check_takeover_deg: float = Field(default=0.05, gt=0.0)
     # true: a descent whose start view cannot build the load check (no sensor sees enough of
     # the pallet's own surfaces beside the load) does not start: tracking fails, naming why
     load_check_required: bool = False
@@ -272,6 +275,9 @@ class ControllerConfig(ConfigModel):
     # by this times the distance withdrawn (a slower creep of the pallet is not told from drift)
     withdraw_odometry_drift: float = Field(ge=0.0, le=0.1)
     state_history_s: float = PosFloat  # truck states kept to interpolate the state at a frame's stamp
+    # reach and fork height at a frame's stamp: a least-squares line through the readings this
+    # close to it (0: interpolated between the two around it; control.history)
+    state_smoothing_s: float = NonNegFloat
     mode: Literal["paper", "fast"] = "paper"
     fast: FastModeConfig
 

@@ -90,7 +90,7 @@ class UnloadController(InputIntake, ResultHandling):
         self.halt_reason: str | None = None
         self.mem = Memory()
         self.gate = InputGate(self.params.max_frame_age)
-        self.history = StateHistory(self.params.state_history)
+        self.history = StateHistory(self.params.state_history, smoothing_s=self.params.state_smoothing)
         self.switch = SwitchDebouncer(self.params.switch_debounce)
         self.runner = self._make_runner()
         self.last_info: StepInfo | None = None

@@ -11,6 +11,16 @@ smoothly accelerating tilt is at most ``dt**2 / 8 * |tilt''|`` (tested).
 Slightly past the newest state (a frame can be newer than the last state received), the
 last two states are extrapolated linearly for at most ``max_extrapolation_s``; older than
 the oldest kept state, or further ahead, there is no answer (``None``).
+
+With ``smoothing_s`` > 0 the reach and the fork height at ``t`` are instead read off a
+least-squares line through the readings stamped in the ``smoothing_s`` up to ``t``: a
+reading's noise is averaged out (to about 2/sqrt(n) of it over n readings), a carriage
+moving at a constant rate is followed exactly. Only readings up to ``t`` count, so that a
+frame's state does not depend on when the frame arrived (a replay gives the same). Both place each sensor's
+points (a camera on the chassis against one on the mast); their readings' noise moved the
+one's points against the other's by a reading's noise (bench/load_shift.py). The tilt
+and the odometry stay interpolated: the tilt changes its rate within a fraction of a
+second while the fork aligns, where a line over 0.2 s would lag.
 """
 
 from __future__ import annotations
@@ -18,6 +28,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
+from dataclasses import replace
 
 from ..kinematics import ForkState
 
@@ -37,14 +48,29 @@ def _lerp(a: ForkState, b: ForkState, t: float) -> ForkState:
     )
 
 
+_EDGE = 1e-6
+
+
+def _line_at(states: list[ForkState], t: float, field: str) -> float:
+    """The least-squares line through ``field`` of the states (by stamp), at ``t``."""
+    ts = [s.stamp for s in states]
+    mt = sum(ts) / len(ts)
+    ys = [getattr(s, field) for s in states]
+    my = sum(ys) / len(ys)
+    sxx = sum((x - mt) ** 2 for x in ts)
+    slope = sum((x - mt) * (y - my) for x, y in zip(ts, ys)) / sxx if sxx > 0 else 0.0
+    return my + slope * (t - mt)
+
+
 class StateHistory:
     """States by receive stamp (controller clock), kept for ``span_s`` behind the newest."""
 
-    def __init__(self, span_s: float = 1.0, max_extrapolation_s: float = 0.05):
-        if not (span_s > 0 and max_extrapolation_s >= 0):
-            raise ValueError("span_s must be > 0 and max_extrapolation_s >= 0")
+    def __init__(self, span_s: float = 1.0, max_extrapolation_s: float = 0.05, smoothing_s: float = 0.0):
+        if not (span_s > 0 and max_extrapolation_s >= 0 and 0 <= smoothing_s <= span_s):
+            raise ValueError("span_s must be > 0, max_extrapolation_s >= 0 and 0 <= smoothing_s <= span_s")
         self.span_s = span_s
         self.max_extrapolation_s = max_extrapolation_s
+        self.smoothing_s = smoothing_s
         self._states: deque[ForkState] = deque()
         self._stamps: deque[float] = deque()
 
@@ -79,6 +105,19 @@ class StateHistory:
 
     def at(self, t: float) -> ForkState | None:
         """The fork state at ``t`` (controller clock), or None if the history cannot say."""
+        state = self._interpolated(t)
+        if state is None or self.smoothing_s <= 0:
+            return state
+        # the window's ends 1 us out: a recorded stamp (whole ns) and the controller's own (a float)
+        # of a reading at an end land on the same side (replay gives the same state)
+        lo = bisect.bisect_left(self._stamps, t - self.smoothing_s - _EDGE)
+        hi = bisect.bisect_right(self._stamps, t + _EDGE)
+        if hi - lo < 3:
+            return state
+        near = [self._states[k] for k in range(lo, hi)]
+        return replace(state, reach=_line_at(near, t, "reach"), fork_height=_line_at(near, t, "fork_height"))
+
+    def _interpolated(self, t: float) -> ForkState | None:
         n = len(self._states)
         if n == 0 or t < self._stamps[0]:
             return None

@@ -46,6 +46,7 @@ class Memory:
     start_height: float | None = None
     tilt_reference: float | None = None
     invalid_frames: int = 0
+    load_moved: bool = False  # an estimate of the pallet's own surfaces came (the load moved on it)
     estimate: TrackingEstimate | None = None  # newest valid estimate
     estimate_stamp: float = -math.inf  # its frame's stamp
     estimate_state: ForkState | None = None  # the fork state at that frame

@@ -35,6 +35,7 @@ class ControllerParams:
     # inputs and time
     max_frame_age: float = 0.5
     state_history: float = 1.0
+    state_smoothing: float = 0.0
     switch_debounce: float = 0.1
     # phases
     align_timeout: float = 15.0
@@ -87,6 +88,7 @@ class ControllerParams:
             timeout=c.timeout_s,
             max_frame_age=c.max_frame_age_s,
             state_history=c.state_history_s,
+            state_smoothing=c.state_smoothing_s,
             switch_debounce=c.limit_switch_debounce_s,
             align_timeout=c.align_timeout_s,
             withdraw_distance_tolerance=c.withdraw_distance_tolerance_m,

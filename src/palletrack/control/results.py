@@ -72,6 +72,10 @@ class ResultHandling:
                 return self._halt(info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {why})")
             return None
         m.invalid_frames = 0
+        if est.surfaces == "pallet" and not m.load_moved:
+            m.load_moved = True
+            self._event(now, f"the load moved on its pallet ({math.degrees(est.load_shift):+.2f} deg off it): "
+                             "tracking the pallet's own surfaces")
         if r.frame_stamp > m.rate_stamp:
             if math.isfinite(m.rate_stamp):
                 hz = 1.0 / (r.frame_stamp - m.rate_stamp)

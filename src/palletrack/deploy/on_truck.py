@@ -223,23 +223,26 @@ def _close_recorder(recorder, log) -> None:
 
 class _EstimateCounts:
     """The estimates the controller received over the run (the ``tracking`` part of the
-    summary): how many, how many invalid, and where the load check judged them."""
+    summary): how many, how many invalid, where the load check judged them, and how many
+    valid ones were fits of the pallet's own surfaces (the load moved on it)."""
 
     def __init__(self):
-        self.estimates = self.invalid = self.load_judged = 0
+        self.estimates = self.invalid = self.load_judged = self.pallet_surfaces = 0
         self.max_load_shift = 0.0
 
     def add(self, info) -> None:
         for e in info.estimates if info is not None else ():
             self.estimates += 1
             self.invalid += not e.valid
+            self.pallet_surfaces += e.valid and e.surfaces == "pallet"
             if math.isfinite(e.load_shift):
                 self.load_judged += 1
                 self.max_load_shift = max(self.max_load_shift, abs(e.load_shift))
 
     def summary(self) -> dict:
         return {"estimates": self.estimates, "invalid": self.invalid, "load_check_judged": self.load_judged,
-                "max_load_shift_deg": round(math.degrees(self.max_load_shift), 3) if self.load_judged else None}
+                "max_load_shift_deg": round(math.degrees(self.max_load_shift), 3) if self.load_judged else None,
+                "pallet_surface_estimates": self.pallet_surfaces}
 
 
 def _control(ctl, link: TruckLink, source: DepthSource, offset: ClockOffset, clock: ScaledClock,

@@ -24,7 +24,9 @@ class EstimateLog:
     compute time for the estimate; ``sensors`` / ``missing``: whose frames went into that
     row's estimate and which sensors sent none (``()`` / None: no estimate, or the single
     camera); ``load_shift``: the estimate's pitch off the pallet's own surfaces where the
-    load check judged it (NaN elsewhere; ``TrackingEstimate.load_shift``).
+    load check judged it (NaN elsewhere; ``TrackingEstimate.load_shift``); ``frame_stamp``:
+    the estimate's frame's capture time (controller clock, the simulator's time; NaN: no
+    estimate); ``surfaces``: what it is a fit of (``TrackingEstimate.surfaces``; "" for none).
     """
 
     t: np.ndarray
@@ -35,6 +37,8 @@ class EstimateLog:
     sensors: list[tuple[str, ...]] = field(default_factory=list)
     missing: list[str | None] = field(default_factory=list)
     load_shift: np.ndarray = field(default_factory=lambda: np.empty(0))
+    frame_stamp: np.ndarray = field(default_factory=lambda: np.empty(0))
+    surfaces: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> np.ndarray:
@@ -52,8 +56,8 @@ class EstimateRecorder:
         self.ctl = controller
         self.on_progress = on_progress
         self.t_max = t_max
-        self.rows: list[tuple[float, float, float, float, float, float]] = []
-        self.sources: list[tuple[tuple[str, ...], str | None]] = []
+        self.rows: list[tuple[float, float, float, float, float, float, float]] = []
+        self.sources: list[tuple[tuple[str, ...], str | None, str]] = []
 
     def on_reset(self, env, obs) -> None:
         self.rows.clear()
@@ -63,13 +67,14 @@ class EstimateRecorder:
         info = self.ctl.last_info
         # during the episode's tail the controller is not stepped: no new estimate then
         e = info.estimate if info is not None and info.t == obs.t else None
+        stamp = info.estimate_stamps[-1] if e is not None and info.estimate_stamps else math.nan
         if e is None:
-            self.rows.append((obs.t, math.nan, math.nan, math.nan, math.nan, math.nan))
+            self.rows.append((obs.t, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan))
         elif e.valid:
-            self.rows.append((obs.t, e.relative_tilt, e.height_offset, 1.0, e.elapsed_s, e.load_shift))
+            self.rows.append((obs.t, e.relative_tilt, e.height_offset, 1.0, e.elapsed_s, e.load_shift, stamp))
         else:
-            self.rows.append((obs.t, math.nan, math.nan, 0.0, e.elapsed_s, e.load_shift))
-        self.sources.append(((), None) if e is None else (tuple(e.sensors), e.missing))
+            self.rows.append((obs.t, math.nan, math.nan, 0.0, e.elapsed_s, e.load_shift, stamp))
+        self.sources.append(((), None, "") if e is None else (tuple(e.sensors), e.missing, e.surfaces))
         if self.on_progress is not None and len(self.rows) % 25 == 0:
             self.on_progress(obs.t, self.t_max)
 
@@ -78,6 +83,7 @@ class EstimateRecorder:
             self.on_progress(log.duration_s, log.duration_s)  # the run ended here
 
     def estimates(self) -> EstimateLog:
-        a = np.array(self.rows, dtype=np.float64).reshape(-1, 6)
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 7)
         return EstimateLog(t=a[:, 0], relative_tilt=a[:, 1], height_offset=a[:, 2], valid=a[:, 3], elapsed_s=a[:, 4],
-                           load_shift=a[:, 5], sensors=[s for s, _ in self.sources], missing=[m for _, m in self.sources])
+                           load_shift=a[:, 5], sensors=[s for s, _, _ in self.sources], missing=[m for _, m, _ in self.sources],
+                           frame_stamp=a[:, 6], surfaces=[f for _, _, f in self.sources])

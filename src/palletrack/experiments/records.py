@@ -48,6 +48,10 @@ class RunRecord:
     # the load check (several sensors): estimates it judged, and the largest |load shift| (deg)
     load_check_judged: int = 0
     max_load_shift_deg: float | None = None
+    # valid estimates that are a fit of the pallet's own surfaces (the load moved on it)
+    pallet_surface_estimates: int = 0
+    # the worst |relative tilt error| of a valid estimate, against the truth at its frame's time (deg)
+    max_tilt_error_deg: float | None = None
 
     def to_json(self) -> dict:
         d = asdict(self)

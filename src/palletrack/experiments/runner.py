@@ -131,6 +131,9 @@ def summarize(
     est_final = est.relative_tilt[ok][-1] * DEG if np.any(ok) else None
     lat = est.elapsed_s[np.isfinite(est.elapsed_s)]
     shift = np.abs(est.load_shift[np.isfinite(est.load_shift)]) if est.load_shift.size else np.empty(0)
+    stamped = ok & np.isfinite(est.frame_stamp) if est.frame_stamp.size == ok.size else np.zeros(0, dtype=bool)
+    at_frame = (np.abs(est.relative_tilt[stamped] - np.interp(est.frame_stamp[stamped], log.t, log.truth["relative_tilt"]))
+                if stamped.size else np.empty(0))
     t_done = log.done_time_s
     return RunRecord(
         scenario=name,
@@ -161,6 +164,8 @@ def summarize(
         phase_s=phase_times(events, float(log.t[-1])),
         load_check_judged=int(shift.size),
         max_load_shift_deg=round(float(shift.max() * DEG), 3) if shift.size else None,
+        pallet_surface_estimates=sum(1 for k in np.flatnonzero(ok) if k < len(est.surfaces) and est.surfaces[k] == "pallet"),
+        max_tilt_error_deg=round(float(at_frame.max() * DEG), 3) if at_frame.size else None,
         controller_mode=mode,
     )
 

@@ -81,7 +81,7 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
         _replay_calls(bag, frames, unproject, tracker, truth, report)
     else:
         _replay_frames(bag, frames, bag.states(topics, joints), unproject, tracker, truth, report,
-                       cfg.controller.state_history_s)
+                       cfg.controller.state_history_s, cfg.controller.state_smoothing_s)
     return report
 
 
@@ -125,10 +125,10 @@ def _replay_calls(bag, frames, unproject, tracker, truth, report) -> None:
         report.rows.append(_row(key, est, state, truth, recorded=c))
 
 
-def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float) -> None:
+def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float, smoothing_s: float) -> None:
     from ..control.history import StateHistory
 
-    history = StateHistory(history_s)
+    history = StateHistory(history_s, smoothing_s=smoothing_s)
     prior = _Prior()
     recorded = {stamp_ns(stamp_s(c)): c for _, c in bag.topics.get(_ESTIMATE, []) if c.call == "update"}
     states = sorted(states, key=lambda ts: ts[0])
@@ -216,7 +216,7 @@ def _replay_sensors(path, cfg, topics: TopicMap, joints, truth: dict, report) ->
                           lambda m, un=un: un.cloud(depth_m(m))))
     arrivals = sorted((log_ns, k, name, msg, decode) for k, name, msgs, decode in feeds for log_ns, msg in msgs)
     states = sorted(bag.states(topics, joints), key=lambda ts: ts[0])
-    history, prior = StateHistory(cfg.controller.state_history_s), _Prior()
+    history, prior = StateHistory(cfg.controller.state_history_s, smoothing_s=cfg.controller.state_smoothing_s), _Prior()
     bundler = FrameBundler({s.name: 1.0 / s.rate_hz for s in sensors}, hold=1.5)
     tracker = make_multi_tracker(cfg)
     recorded = {stamp_ns(stamp_s(c)): c for _, c in bag.topics.get(_ESTIMATE, []) if c.call == "update"}

@@ -163,5 +163,6 @@ def pallet_layer_params(cfg) -> PalletLayerParams:
         max_pitch_std=math.radians(t.load_check_max_pitch_std_deg),
         min_disagreement=math.radians(t.load_check_min_shift_deg),
         sigmas=t.load_check_sigmas,
+        takeover=math.radians(t.load_check_takeover_deg),
         required=t.load_check_required,
     )

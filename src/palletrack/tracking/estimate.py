@@ -51,6 +51,10 @@ class TrackingEstimate:
       surfaces (rad; positive as ``relative_tilt``), where a fit of those could measure it
       (NaN elsewhere; :mod:`~palletrack.tracking.pallet_layer`): how far the load has
       leaned on its pallet since ``start``.
+    - ``surfaces``: what the estimate is a fit of: ``"pallet and load"`` (the reference as
+      one rigid body, the usual case) or ``"pallet"`` (the pallet's own surfaces alone: the
+      load moved on the pallet, and the joint fit follows the load; ``load_shift`` says by
+      how much).
     """
 
     valid: bool
@@ -73,6 +77,7 @@ class TrackingEstimate:
     sensors: tuple[str, ...] = ()
     missing: str | None = None
     load_shift: float = float("nan")
+    surfaces: str = "pallet and load"
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

@@ -40,7 +40,7 @@ from ..kinematics import ForkState, Sensor, TruckKinematics, se3
 from .crop import measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
-from .integrity import Baseline, baseline_fit
+from .integrity import Baseline, Check, Integrity, baseline_fit
 from .pallet_layer import LayerFit, LoadCheckUnavailable, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
 from .placement import Placement, measure_placement, nominal_placement
 from .prediction import predict_pallet
@@ -62,7 +62,7 @@ from .sensor_input import (
     _with_check,
     seen_in_image,
 )
-from .tracker import PalletTracker, TooFewPoints
+from .tracker import PalletTracker, TooFewPoints, gate_fit
 
 __all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_image"]
 
@@ -71,6 +71,22 @@ __all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_ima
 _SEEN_TOLERANCE = 0.03
 #: A fit further than this from its guess is cropped (and filtered) again around the fit (m).
 _RECROP_DISTANCE = 0.005
+#: The pallet layer's fit is the estimate (the load moved) only with a pitch std up to this
+#: share of the one it may judge the load with: its errors ran to 6 of its sigmas (0.12 deg at
+#: 0.019 deg, where a leaning 1.2 m box hid most of the deck's strip from the guard camera;
+#: 0.06 deg at 0.014 deg; tests/test_track_load_check.py).
+_LAYER_ESTIMATE_STD_SHARE = 0.75
+#: The layer's own pitch offset against the joint fit is the median of its first this many
+#: fits (the load check then judges the joint fit against the layer less it, and only then
+#: may the layer take over): the truck state's noise at the start frame, frozen into both
+#: references, put it at -0.05 deg for a whole descent in the simulator (tall-carton-1.5,
+#: tall-carton-lean) where a frame's scatter is +-0.03 deg. At most ``_MAX_OFFSET``: a load
+#: that leans in those first frames (0.6 s at 5 Hz) hides at most that much of its lean.
+_OFFSET_FRAMES = 3
+_MAX_OFFSET = math.radians(0.1)
+#: A shift within this many of the layer fit's own sigmas is its noise, not a lean: the chassis
+#: camera low at the pallet's front pins the layer to 0.015 deg, and a rigid load showed +0.05 deg.
+_TAKEOVER_SIGMAS = 5.0
 #: Fewer held-out start points than this cannot measure a sensor's baseline.
 _MIN_BASELINE_POINTS = 50
 
@@ -125,6 +141,9 @@ class MultiSensorTracker(PalletTracker):
         self._layer_keep: dict[str, float] = {}  # per sensor: share of its layer points off the load's footprint, learnt
         self._load_moved: str | None = None  # once the load was seen to move: what was seen
         self._load_fails = 0  # failed load checks in a row
+        self._T_joint_layer = np.eye(4)  # the last usable layer fit relative to its joint fit
+        self._T_fork_layer: np.ndarray | None = None  # and relative to the fork (the pallet carried)
+        self._layer_offsets: list[float] = []  # the layer's pitch against the joint fit, while they agreed
 
     @property
     def pallet_layer(self) -> PalletLayer | None:
@@ -263,7 +282,6 @@ class MultiSensorTracker(PalletTracker):
         T_C_fork = self.kinematics.T_C_fork(state)
         bundle = _Bundle(self._input(f, T_C_fork, state, prior_T_o_pallet) for f in frames)
         estimate = self._check_load(bundle, state, prior_T_o_pallet, self._track(bundle, state, prior_T_o_pallet, t0))
-        self._count_load_checks(estimate)
         present = tuple(f.sensor for f in frames)
         absent = [s.name for s in self.sensors if s.name not in present]
         missing = None
@@ -284,38 +302,92 @@ class MultiSensorTracker(PalletTracker):
 
     def _check_load(self, bundle: "_Bundle", state: ForkState, prior: np.ndarray | None, estimate: TrackingEstimate) -> TrackingEstimate:
         """The load check on the estimate ``_track`` chose (once per update, after the guesses):
-        the pallet layer registered from that fit, and the load's verdict added."""
+        the pallet layer registered from that fit (where the last layer fit sat relative to
+        it), the load's verdict added; where the load has moved on the pallet (the layer and
+        the joint fit more than ``takeover`` apart, or the load counted as moved) the
+        estimate is the layer's own fit (:meth:`_layer_estimate`)."""
         layer, p = self._layer, self.pallet_layer_params
         reg = self._last_registration  # the fit behind ``estimate``
         if layer is None or reg is None:
             return estimate
-        failed = {c.name for c in estimate.integrity.checks if c.failed}
-        if not (estimate.valid or (estimate.reason or "").startswith("integrity check failed") and failed <= {"parts"}):
-            return estimate  # no fit to judge (or one already off the surfaces)
+        if not (estimate.valid or (estimate.reason or "").startswith("integrity check failed")):
+            return estimate  # no fit to start from
         if layer.reference is None:
             return _with_check(estimate, load_check(None, p, layer.reason))
         ref = self.reference
-        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, self.kinematics.T_C_fork(state), self.kinematics.T_o_rgbd(state), prior)
-        measured = self._measure_layer(bundle, reg.T_C_P)
+        T_C_fork = self.kinematics.T_C_fork(state)
+        T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior)
+        guess = reg.T_C_P @ self._T_joint_layer  # where the layer sat relative to the joint fit
+        if prior is None and self._T_fork_layer is not None and (self._load_moved is not None or not estimate.valid):
+            guess = T_C_fork @ self._T_fork_layer  # the joint fit follows the load: the last layer fit, carried
+        measured = self._measure_layer(bundle, guess)
         fit = None
         if measured.shape[0] >= p.min_points:
-            fit = LayerFit.of(register(layer.reference, measured, reg.T_C_P, self.registration, T_C_P_pred), reg.T_C_P,
-                              self.registration.free_indices, p, self.gates.min_fitness)
+            offset = self._layer_offset()
+            fit = LayerFit.of(register(layer.reference, measured, guess, self.registration, T_C_P_pred), reg.T_C_P,
+                              self.registration.free_indices, p, self.gates.min_fitness, offset)
         usable = fit is not None and fit.usable
         why = fit.note if fit is not None else f"only {measured.shape[0]} points of the pallet's own surfaces in this frame"
         check = load_check(fit, p, None if fit is not None else why)
-        estimate = replace(_with_check(estimate, check), load_shift=fit.load_shift if usable else float("nan"))
-        if self._load_moved is not None and estimate.valid and not usable:
+        self._count_load_checks(check)
+        if usable:
+            self._T_joint_layer = se3.invert(reg.T_C_P) @ fit.registration.T_C_P
+            if prior is None:
+                self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
+            calibrated = len(self._layer_offsets) >= _OFFSET_FRAMES
+            # before its offset is known, a shift up to that offset's bound may be the layer's own;
+            # a layer too loose to be the estimate, or whose shift is within its own noise, leaves
+            # the joint fit be (the check judges it)
+            takeover = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std)
+            if self._load_moved is not None or (abs(fit.load_shift) > takeover
+                                                and fit.pitch_std <= _LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):
+                return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
+            if not calibrated:  # the layer's own offset against the joint fit, over the first frames
+                self._layer_offsets.append(fit.raw_shift)
+            return replace(_with_check(estimate, check), load_shift=fit.load_shift)
+        estimate = _with_check(estimate, check)
+        if self._load_moved is not None and estimate.valid:
             # the load was seen to move on the pallet, and now nothing can tell them apart
             return TrackingEstimate.invalid(f"the load moved on the pallet ({self._load_moved}); now {why}",
                                             integrity=estimate.integrity, **_numbers(estimate))
         return estimate
 
-    def _count_load_checks(self, estimate: TrackingEstimate) -> None:
+    def _layer_offset(self) -> float:
+        """The layer's own pitch offset against the joint fit: the median over the first
+        ``_OFFSET_FRAMES`` usable layer fits, at most ``_MAX_OFFSET`` (0 before)."""
+        if len(self._layer_offsets) < _OFFSET_FRAMES:
+            return 0.0
+        return float(np.clip(np.median(self._layer_offsets), -_MAX_OFFSET, _MAX_OFFSET))
+
+    def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
+        """The estimate from the pallet's own surfaces alone: the load moved on the pallet
+        (or is moving), so the joint fit follows the load; the layer's fit passes the same
+        gates and the same precision limits as any fit."""
+        reg, p = fit.registration, self.pallet_layer_params
+        numbers, rejected = gate_fit(replace(reg, T_C_P=fit.T_C_P), T_C_P_pred, self.gates, self.registration.max_iterations,
+                                     len(self._layer.reference))
+        moved = f"the load has moved on the pallet: the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off it"
+        if rejected is not None:
+            return replace(rejected, reason=f"{moved}; the pallet's own surfaces: {rejected.reason}", load_shift=fit.load_shift,
+                           surfaces="pallet")
+        limit = _LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
+        check = Check("pallet", fit.pitch_std, limit,
+                      note=f"{moved}; the estimate is the pallet's own surfaces' (pitch std {math.degrees(fit.pitch_std):.3f} deg, "
+                      f"limit {math.degrees(limit):.3f})")
+        estimate = self._estimate(fit.T_C_P, state, T_C_fork, Integrity.of((check,)), numbers, load_shift=fit.load_shift,
+                                  surfaces="pallet")
+        why = _imprecise(estimate, self.registration.free_indices, self.max_pitch_std, self.max_z_std)
+        if why is None and check.failed:
+            why = f"pitch std {math.degrees(fit.pitch_std):.3f} deg > {math.degrees(limit):.3f} deg"
+        if why is None:
+            return estimate
+        return TrackingEstimate.invalid(f"{moved}; the pallet's own surfaces too imprecise: {why}", integrity=estimate.integrity,
+                                        load_shift=fit.load_shift, surfaces="pallet", **_numbers(estimate))
+
+    def _count_load_checks(self, check) -> None:
         """One frame's load check: a failure in a row more, or none; ``latch_after`` in a row
         and the load counts as moved (for the rest of the descent)."""
-        check = next((c for c in estimate.integrity.checks if c.name == "load"), None)
-        if check is None or not check.applicable:
+        if not check.applicable:
             return
         self._load_fails = self._load_fails + 1 if check.failed else 0
         if self._load_fails >= self.pallet_layer_params.latch_after and self._load_moved is None:

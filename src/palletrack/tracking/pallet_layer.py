@@ -70,6 +70,7 @@ class PalletLayerParams:
     min_disagreement: float = math.radians(0.2)
     sigmas: float = 25.0
     latch_after: int = 2
+    takeover: float = math.radians(0.05)
     min_points: int = 300
     required: bool = False
 
@@ -78,8 +79,8 @@ class PalletLayerParams:
             raise ValueError("PalletLayerParams: num_points >= min_points >= 10")
         if not (self.cell > 0 and self.load_clearance >= 0 and self.top > 0):
             raise ValueError("PalletLayerParams: cell > 0, load_clearance >= 0, top > 0")
-        if not (self.max_pitch_std > 0 and self.min_disagreement > 0 and self.sigmas > 0 and self.latch_after >= 1):
-            raise ValueError("PalletLayerParams: max_pitch_std, min_disagreement, sigmas > 0, latch_after >= 1")
+        if not (self.max_pitch_std > 0 and self.min_disagreement > 0 and self.sigmas > 0 and self.takeover > 0 and self.latch_after >= 1):
+            raise ValueError("PalletLayerParams: max_pitch_std, min_disagreement, sigmas, takeover > 0, latch_after >= 1")
 
 
 class LoadCheckUnavailable(ValueError):
@@ -191,19 +192,29 @@ def build_layer(
 class LayerFit:
     """The pallet layer registered from the joint solution: its pose ``T_C_P``, pitch std
     (rad, from its information and residual variance), points, and the joint fit's pitch
-    relative to it (``load_shift``, rad: how far the joint fit, pulled by the load, is
-    pitched off the pallet's own surfaces)."""
+    relative to it (``raw_shift``, rad) less the ``offset`` the two had while they agreed
+    (``load_shift``: how far the joint fit, pulled by the load, is pitched off the pallet's
+    own surfaces)."""
 
     registration: Registration
     pitch_std: float
     load_shift: float
     usable: bool
     note: str
+    raw_shift: float = float("nan")
+    offset: float = 0.0
+
+    @property
+    def T_C_P(self) -> np.ndarray:
+        """The layer's pose with its offset put back: where the joint fit would put a pallet
+        whose load has not moved."""
+        return self.registration.T_C_P @ se3.rot_y(self.offset)
 
     @classmethod
-    def of(cls, reg: Registration, T_C_P_joint: np.ndarray, free, params: PalletLayerParams, min_fitness: float) -> "LayerFit":
+    def of(cls, reg: Registration, T_C_P_joint: np.ndarray, free, params: PalletLayerParams, min_fitness: float,
+           offset: float = 0.0) -> "LayerFit":
         std = _pitch_std(reg.information, free, reg.inlier_rmse) if reg.reason is None else float("nan")
-        shift = se3.pitch(se3.invert(reg.T_C_P) @ T_C_P_joint) if reg.reason is None else float("nan")
+        raw = se3.pitch(se3.invert(reg.T_C_P) @ T_C_P_joint) if reg.reason is None else float("nan")
         why = []
         if reg.reason is not None:
             why.append(f"its registration failed: {reg.reason}")
@@ -216,7 +227,7 @@ class LayerFit:
         elif not std <= params.max_pitch_std:
             why.append(f"pitch std {math.degrees(std):.3f} deg > {math.degrees(params.max_pitch_std):.3f} deg")
         note = "the pallet's own surfaces: " + ("; ".join(why) if why else f"pitch std {math.degrees(std):.3f} deg")
-        return cls(reg, std, shift, not why, note)
+        return cls(reg, std, raw - offset, not why, note, raw, offset)
 
 
 def load_check(fit: LayerFit | None, params: PalletLayerParams, reason: str | None = None) -> Check:

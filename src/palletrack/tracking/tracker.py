@@ -31,7 +31,7 @@ from .registration import Registration, RegistrationParams, register
 from .sampling import crop, sample_crop_with_share
 from .tines import off_tines
 
-__all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates"]
+__all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates", "gate_fit"]
 
 
 class TrackerNotStarted(RuntimeError):
@@ -332,44 +332,20 @@ class PalletTracker:
         return float(np.max(np.linalg.norm(a - b, axis=1)))
 
     def _judge(self, reg: Registration, state: ForkState, T_C_fork, T_C_P_pred) -> TrackingEstimate:
-        gates = self.gates
         self._last_registration = reg
-        T_C_correction = reg.T_C_P @ se3.invert(T_C_P_pred)
-        numbers = dict(
-            T_C_correction=T_C_correction,
-            fitness=reg.fitness,
-            inlier_rmse=reg.inlier_rmse,
-            iterations=reg.iterations,
-            converged=reg.converged,
-            num_measured=reg.num_measured,
-            num_reference=len(self.reference),
-            information=reg.information,
-        )
-        if reg.reason is not None:
-            return TrackingEstimate.invalid(f"registration failed: {reg.reason}", **numbers)
-        if not np.all(np.isfinite(T_C_correction)):
-            return TrackingEstimate.invalid("registration diverged: non-finite transform", **numbers)
-        shift = float(np.linalg.norm(T_C_correction[:3, 3]))
-        angle = se3.rotation_angle(T_C_correction)
-        if shift > gates.max_correction_translation or angle > gates.max_correction_rotation:
-            return TrackingEstimate.invalid(
-                f"registration diverged: correction of {1000 * shift:.0f} mm / {math.degrees(angle):.1f} deg "
-                f"exceeds {1000 * gates.max_correction_translation:.0f} mm / "
-                f"{math.degrees(gates.max_correction_rotation):.1f} deg",
-                **numbers,
-            )
-        if not reg.converged:
-            return TrackingEstimate.invalid(
-                f"ICP did not converge within {self.registration.max_iterations} iterations per stage", **numbers
-            )
-        if reg.fitness < gates.min_fitness:
-            return TrackingEstimate.invalid(f"fitness {reg.fitness:.2f} below the floor {gates.min_fitness:.2f}", **numbers)
+        numbers, rejected = gate_fit(reg, T_C_P_pred, self.gates, self.registration.max_iterations, len(self.reference))
+        if rejected is not None:
+            return rejected
         range_ratio = float(np.linalg.norm(reg.T_C_P[:3, 3]) / max(np.linalg.norm(self.reference.T_C0_P[:3, 3]), 1e-6))
         integrity = check_integrity(reg.residuals, reg.inlier_rmse, self.reference, self._baseline, self.registration,
                                     self.integrity, range_ratio)
         if not integrity.ok:
             return TrackingEstimate.invalid(f"integrity check failed: {integrity.reason}", integrity=integrity, **numbers)
-        motion = pallet_motion(reg.T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._placement.T_fork_pallet, self._pallet_pitch0)
+        return self._estimate(reg.T_C_P, state, T_C_fork, integrity, numbers)
+
+    def _estimate(self, T_C_P: np.ndarray, state: ForkState, T_C_fork, integrity, numbers: dict, **extra) -> TrackingEstimate:
+        """The valid estimate of a fit that passed: the pallet at ``T_C_P`` relative to the fork."""
+        motion = pallet_motion(T_C_P, self.kinematics.T_o_rgbd(state), T_C_fork, self._placement.T_fork_pallet, self._pallet_pitch0)
         return TrackingEstimate(
             valid=True,
             relative_tilt=motion.relative_tilt,
@@ -379,7 +355,44 @@ class PalletTracker:
             T_o_pallet=motion.T_o_pallet,
             integrity=integrity,
             **numbers,
+            **extra,
         )
+
+
+def gate_fit(reg: Registration, T_C_P_pred: np.ndarray, gates: Gates, max_iterations: int, num_reference: int
+             ) -> tuple[dict, TrackingEstimate | None]:
+    """A fit's figures for its estimate, and the invalid estimate when it fails a gate
+    (failed, diverged, a correction too large, not converged, fitness below the floor),
+    else None."""
+    T_C_correction = reg.T_C_P @ se3.invert(T_C_P_pred)
+    numbers = dict(
+        T_C_correction=T_C_correction,
+        fitness=reg.fitness,
+        inlier_rmse=reg.inlier_rmse,
+        iterations=reg.iterations,
+        converged=reg.converged,
+        num_measured=reg.num_measured,
+        num_reference=num_reference,
+        information=reg.information,
+    )
+    if reg.reason is not None:
+        return numbers, TrackingEstimate.invalid(f"registration failed: {reg.reason}", **numbers)
+    if not np.all(np.isfinite(T_C_correction)):
+        return numbers, TrackingEstimate.invalid("registration diverged: non-finite transform", **numbers)
+    shift = float(np.linalg.norm(T_C_correction[:3, 3]))
+    angle = se3.rotation_angle(T_C_correction)
+    if shift > gates.max_correction_translation or angle > gates.max_correction_rotation:
+        return numbers, TrackingEstimate.invalid(
+            f"registration diverged: correction of {1000 * shift:.0f} mm / {math.degrees(angle):.1f} deg "
+            f"exceeds {1000 * gates.max_correction_translation:.0f} mm / "
+            f"{math.degrees(gates.max_correction_rotation):.1f} deg",
+            **numbers,
+        )
+    if not reg.converged:
+        return numbers, TrackingEstimate.invalid(f"ICP did not converge within {max_iterations} iterations per stage", **numbers)
+    if reg.fitness < gates.min_fitness:
+        return numbers, TrackingEstimate.invalid(f"fitness {reg.fitness:.2f} below the floor {gates.min_fitness:.2f}", **numbers)
+    return numbers, None
 
 
 def _with_elapsed(estimate: TrackingEstimate, elapsed_s: float) -> TrackingEstimate:
