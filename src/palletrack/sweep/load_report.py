@@ -2,11 +2,13 @@
 (``tracker.load_check``, docs/tracker.md "The load check"): present when a run drew
 ``sim.load.carton.lean_deg`` or its load check judged an estimate.
 
-Runs split into loads that ride their pallet (lean 0) and loads that lean. For the former
-a halt by the load check is a false alarm; for the latter the check should halt the
-descent (a lean during the withdrawal, once the pallet rests, changes nothing the fork
-needs and may complete). Outcomes are the simulator's (drag from the pallet's motion);
-"halted by the load check" is read from the controller's halt reason.
+Runs split into loads that ride their pallet (lean 0) and loads that lean. Where the joint
+fit of pallet and load leans off the pallet's own surfaces, the estimates are fits of those
+surfaces ("on the pallet's own surfaces": runs with such a valid estimate); a halt by the
+load check is a frame the check could no longer judge after the load moved. Outcomes are the
+simulator's (drag from the pallet's motion, the final relative tilt of fork and pallet);
+"worst valid tilt error" is each run's worst valid estimate against the truth at its frame's
+time; "halted by the load check" is read from the controller's halt reason.
 """
 
 from __future__ import annotations
@@ -47,24 +49,37 @@ def load_check_section(rows: list[dict], table, run_list) -> str | None:
     leaning = [r for r in done if (r.get("values") or {}).get(_LEAN)]
     out = ["## Loads that lean, and the load check\n", __doc__.split("\n\n", 1)[1].strip() + "\n"]
 
+    def parallel(r: dict) -> bool:
+        tilt = _rec(r, "final_true_relative_tilt_deg")
+        return r["outcome"] == "completed" and tilt is not None and abs(tilt) <= 0.25
+
+    def spread(rs: list[dict], key: str) -> list[str]:
+        xs = [x for r in rs if (x := _rec(r, key)) is not None]
+        return [_fmt(statistics.median(xs) if xs else None), _fmt(max(xs) if xs else None)]
+
     def line(label: str, rs: list[dict]) -> list[Any]:
-        shifts = [s for r in rs if (s := _rec(r, "max_load_shift_deg")) is not None]
-        return [label, len(rs), sum(r["outcome"] == "completed" for r in rs), sum(halted_by_load_check(r) for r in rs),
+        return [label, len(rs), sum(r["outcome"] == "completed" for r in rs), sum(parallel(r) for r in rs),
+                sum((_rec(r, "pallet_surface_estimates") or 0) > 0 for r in rs), sum(halted_by_load_check(r) for r in rs),
                 sum(r["outcome"] == "halted" and not halted_by_load_check(r) for r in rs),
                 sum(r["outcome"] == "dragged" for r in rs), sum((_rec(r, "load_check_judged") or 0) == 0 for r in rs),
-                sum((_rec(r, "invalid_estimates") or 0) > 0 for r in rs),
-                _fmt(statistics.median(shifts) if shifts else None), _fmt(max(shifts) if shifts else None)]
+                *spread(rs, "max_tilt_error_deg"), *spread(rs, "max_load_shift_deg")]
 
-    out.append(table(["load", "runs", "completed", "halted by the load check", "halted, other reason", "dragged",
-                      "never judged", "with invalid estimates", "max \\|load shift\\| (median of runs)",
-                      "max \\|load shift\\| (worst run)"], [line("rides its pallet (lean 0)", rigid),
-                                                           line("leans", leaning)]) + "\n")
+    out.append(table(["load", "runs", "completed", "of them fork within 0.25° of the pallet", "on the pallet's own surfaces",
+                      "halted by the load check", "halted, other reason", "dragged", "never judged",
+                      "worst valid tilt error (median of runs)", "(worst run)", "max \\|load shift\\| (median of runs)",
+                      "(worst run)"], [line("rides its pallet (lean 0)", rigid), line("leans", leaning)]) + "\n")
     false_alarms = [r for r in rigid if halted_by_load_check(r)]
     out.append(f"### Load riding its pallet, halted by the load check ({len(false_alarms)})\n")
     out.append(run_list(false_alarms, [("max shift", lambda r: _fmt(_rec(r, "max_load_shift_deg"))),
                                        ("reason", lambda r: _rec(r, "halt_reason"))]) + "\n")
-    missed = [r for r in leaning if not halted_by_load_check(r)]
-    out.append(f"### Leaning load, not halted by the load check ({len(missed)})\n")
+    off = [r for r in done if (_rec(r, "max_tilt_error_deg") or 0.0) > 0.10]
+    out.append(f"### A valid estimate more than 0.10° off ({len(off)})\n")
+    out.append(run_list(off, [
+        ("lean", lambda r: f"{(r.get('values') or {}).get(_LEAN, 0.0):g}°"), ("worst error", lambda r: _fmt(_rec(r, "max_tilt_error_deg"))),
+        ("on the pallet's own surfaces", lambda r: _rec(r, "pallet_surface_estimates")), ("outcome", lambda r: r["outcome"]),
+    ]) + "\n")
+    missed = [r for r in leaning if not parallel(r)]
+    out.append(f"### Leaning load, not unloaded with the fork parallel to the pallet ({len(missed)})\n")
     out.append(run_list(missed, [
         ("lean", lambda r: f"{r['values'][_LEAN]:g}° from {r['values'].get('sim.load.carton.lean_start_s', '?')} s"),
         ("outcome", lambda r: r["outcome"]), ("judged", lambda r: _rec(r, "load_check_judged")),

@@ -87,6 +87,13 @@ _MAX_OFFSET = math.radians(0.1)
 #: A shift within this many of the layer fit's own sigmas is its noise, not a lean: the chassis
 #: camera low at the pallet's front pins the layer to 0.015 deg, and a rigid load showed +0.05 deg.
 _TAKEOVER_SIGMAS = 5.0
+#: Nor is one within this many of the layer's scatter against the joint fit, measured over the
+#: first ``_SPREAD_FRAMES`` frames where they agreed: it grows with the truck state's noise
+#: (it moves one sensor's points against the other's), which the fit's own sigma does not see:
+#: at 1.3-1.4 mm of height and reach noise the layer taking over at 3-4 of it put a rigid
+#: load's worst valid estimate at 0.21 deg where the joint fit's own was 0.15 (sweep-tall run 10).
+_TAKEOVER_SPREADS = 5.0
+_SPREAD_FRAMES = 10
 #: Fewer held-out start points than this cannot measure a sensor's baseline.
 _MIN_BASELINE_POINTS = 50
 
@@ -336,13 +343,15 @@ class MultiSensorTracker(PalletTracker):
                 self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
             calibrated = len(self._layer_offsets) >= _OFFSET_FRAMES
             # before its offset is known, a shift up to that offset's bound may be the layer's own;
-            # a layer too loose to be the estimate, or whose shift is within its own noise, leaves
-            # the joint fit be (the check judges it)
-            takeover = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std)
+            # a layer too loose to be the estimate, or whose shift is within its own noise (its
+            # fit's sigma, and its scatter against the joint fit while they agreed), leaves the
+            # joint fit be (the check judges it)
+            takeover = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std,
+                           _TAKEOVER_SPREADS * self._layer_spread())
             if self._load_moved is not None or (abs(fit.load_shift) > takeover
                                                 and fit.pitch_std <= _LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):
                 return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
-            if not calibrated:  # the layer's own offset against the joint fit, over the first frames
+            if len(self._layer_offsets) < _SPREAD_FRAMES:  # the layer against the joint fit, over the first frames
                 self._layer_offsets.append(fit.raw_shift)
             return replace(_with_check(estimate, check), load_shift=fit.load_shift)
         estimate = _with_check(estimate, check)
@@ -357,7 +366,14 @@ class MultiSensorTracker(PalletTracker):
         ``_OFFSET_FRAMES`` usable layer fits, at most ``_MAX_OFFSET`` (0 before)."""
         if len(self._layer_offsets) < _OFFSET_FRAMES:
             return 0.0
-        return float(np.clip(np.median(self._layer_offsets), -_MAX_OFFSET, _MAX_OFFSET))
+        return float(np.clip(np.median(self._layer_offsets[:_OFFSET_FRAMES]), -_MAX_OFFSET, _MAX_OFFSET))
+
+    def _layer_spread(self) -> float:
+        """The scatter of the layer's pitch against the joint fit over the first
+        ``_SPREAD_FRAMES`` frames where they agreed (1.48 x median absolute deviation; 0 with
+        fewer than 5)."""
+        x = np.asarray(self._layer_offsets)
+        return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size >= 5 else 0.0
 
     def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
         """The estimate from the pallet's own surfaces alone: the load moved on the pallet
