@@ -41,6 +41,7 @@ from .crop import measure_load_extent, seen_at_start, tracking_box
 from .estimate import TrackingEstimate
 from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, Check, Integrity, baseline_fit
+from .load_watch import LAYER_ESTIMATE_STD_SHARE, LoadWatch
 from .pallet_layer import LayerFit, LoadCheckUnavailable, LoadFootprint, PalletLayer, PalletLayerParams, build_layer, load_check
 from .placement import Placement, measure_placement, nominal_placement
 from .prediction import predict_pallet
@@ -71,29 +72,6 @@ __all__ = ["SensorFrame", "SensorKinematics", "MultiSensorTracker", "seen_in_ima
 _SEEN_TOLERANCE = 0.03
 #: A fit further than this from its guess is cropped (and filtered) again around the fit (m).
 _RECROP_DISTANCE = 0.005
-#: The pallet layer's fit is the estimate (the load moved) only with a pitch std up to this
-#: share of the one it may judge the load with: its errors ran to 6 of its sigmas (0.12 deg at
-#: 0.019 deg, where a leaning 1.2 m box hid most of the deck's strip from the guard camera;
-#: 0.06 deg at 0.014 deg; tests/test_track_load_check.py).
-_LAYER_ESTIMATE_STD_SHARE = 0.75
-#: The layer's own pitch offset against the joint fit is the median of its first this many
-#: fits (the load check then judges the joint fit against the layer less it, and only then
-#: may the layer take over): the truck state's noise at the start frame, frozen into both
-#: references, put it at -0.05 deg for a whole descent in the simulator (tall-carton-1.5,
-#: tall-carton-lean) where a frame's scatter is +-0.03 deg. At most ``_MAX_OFFSET``: a load
-#: that leans in those first frames (0.6 s at 5 Hz) hides at most that much of its lean.
-_OFFSET_FRAMES = 3
-_MAX_OFFSET = math.radians(0.1)
-#: A shift within this many of the layer fit's own sigmas is its noise, not a lean: the chassis
-#: camera low at the pallet's front pins the layer to 0.015 deg, and a rigid load showed +0.05 deg.
-_TAKEOVER_SIGMAS = 5.0
-#: Nor is one within this many of the layer's scatter against the joint fit, measured over the
-#: first ``_SPREAD_FRAMES`` frames where they agreed: it grows with the truck state's noise
-#: (it moves one sensor's points against the other's), which the fit's own sigma does not see:
-#: at 1.3-1.4 mm of height and reach noise the layer taking over at 3-4 of it put a rigid
-#: load's worst valid estimate at 0.21 deg where the joint fit's own was 0.15 (sweep-tall run 10).
-_TAKEOVER_SPREADS = 5.0
-_SPREAD_FRAMES = 10
 #: Fewer held-out start points than this cannot measure a sensor's baseline.
 _MIN_BASELINE_POINTS = 50
 
@@ -146,11 +124,7 @@ class MultiSensorTracker(PalletTracker):
         self._layer: PalletLayer | None = None
         self._layer_fractions: dict[str, float] = {}
         self._layer_keep: dict[str, float] = {}  # per sensor: share of its layer points off the load's footprint, learnt
-        self._load_moved: str | None = None  # once the load was seen to move: what was seen
-        self._load_fails = 0  # failed load checks in a row
-        self._T_joint_layer = np.eye(4)  # the last usable layer fit relative to its joint fit
-        self._T_fork_layer: np.ndarray | None = None  # and relative to the fork (the pallet carried)
-        self._layer_offsets: list[float] = []  # the layer's pitch against the joint fit, while they agreed
+        self._watch = LoadWatch(self.pallet_layer_params)  # the load check's memory over the descent
 
     @property
     def pallet_layer(self) -> PalletLayer | None:
@@ -324,56 +298,26 @@ class MultiSensorTracker(PalletTracker):
         ref = self.reference
         T_C_fork = self.kinematics.T_C_fork(state)
         T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior)
-        guess = reg.T_C_P @ self._T_joint_layer  # where the layer sat relative to the joint fit
-        if prior is None and self._T_fork_layer is not None and (self._load_moved is not None or not estimate.valid):
-            guess = T_C_fork @ self._T_fork_layer  # the joint fit follows the load: the last layer fit, carried
+        watch = self._watch
+        guess = watch.guess(reg.T_C_P, T_C_fork, prior is None, estimate.valid)
         measured = self._measure_layer(bundle, guess)
         fit = None
         if measured.shape[0] >= p.min_points:
-            offset = self._layer_offset()
             fit = LayerFit.of(register(layer.reference, measured, guess, self.registration, T_C_P_pred), reg.T_C_P,
-                              self.registration.free_indices, p, self.gates.min_fitness, offset)
-        usable = fit is not None and fit.usable
+                              self.registration.free_indices, p, self.gates.min_fitness, watch.offset())
         why = fit.note if fit is not None else f"only {measured.shape[0]} points of the pallet's own surfaces in this frame"
         check = load_check(fit, p, None if fit is not None else why)
-        self._count_load_checks(check)
-        if usable:
-            self._T_joint_layer = se3.invert(reg.T_C_P) @ fit.registration.T_C_P
-            if prior is None:
-                self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
-            calibrated = len(self._layer_offsets) >= _OFFSET_FRAMES
-            # before its offset is known, a shift up to that offset's bound may be the layer's own;
-            # a layer too loose to be the estimate, or whose shift is within its own noise (its
-            # fit's sigma, and its scatter against the joint fit while they agreed), leaves the
-            # joint fit be (the check judges it)
-            takeover = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std,
-                           _TAKEOVER_SPREADS * self._layer_spread())
-            if self._load_moved is not None or (abs(fit.load_shift) > takeover
-                                                and fit.pitch_std <= _LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):
+        watch.count(check)
+        if fit is not None and fit.usable:
+            if watch.takes_over(fit, reg.T_C_P, T_C_fork, prior is None):
                 return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
-            if len(self._layer_offsets) < _SPREAD_FRAMES:  # the layer against the joint fit, over the first frames
-                self._layer_offsets.append(fit.raw_shift)
             return replace(_with_check(estimate, check), load_shift=fit.load_shift)
         estimate = _with_check(estimate, check)
-        if self._load_moved is not None and estimate.valid:
+        if watch.moved is not None and estimate.valid:
             # the load was seen to move on the pallet, and now nothing can tell them apart
-            return TrackingEstimate.invalid(f"the load moved on the pallet ({self._load_moved}); now {why}",
+            return TrackingEstimate.invalid(f"the load moved on the pallet ({watch.moved}); now {why}",
                                             integrity=estimate.integrity, **_numbers(estimate))
         return estimate
-
-    def _layer_offset(self) -> float:
-        """The layer's own pitch offset against the joint fit: the median over the first
-        ``_OFFSET_FRAMES`` usable layer fits, at most ``_MAX_OFFSET`` (0 before)."""
-        if len(self._layer_offsets) < _OFFSET_FRAMES:
-            return 0.0
-        return float(np.clip(np.median(self._layer_offsets[:_OFFSET_FRAMES]), -_MAX_OFFSET, _MAX_OFFSET))
-
-    def _layer_spread(self) -> float:
-        """The scatter of the layer's pitch against the joint fit over the first
-        ``_SPREAD_FRAMES`` frames where they agreed (1.48 x median absolute deviation; 0 with
-        fewer than 5)."""
-        x = np.asarray(self._layer_offsets)
-        return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size >= 5 else 0.0
 
     def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
         """The estimate from the pallet's own surfaces alone: the load moved on the pallet
@@ -386,7 +330,7 @@ class MultiSensorTracker(PalletTracker):
         if rejected is not None:
             return replace(rejected, reason=f"{moved}; the pallet's own surfaces: {rejected.reason}", load_shift=fit.load_shift,
                            surfaces="pallet")
-        limit = _LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
+        limit = LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
         check = Check("pallet", fit.pitch_std, limit,
                       note=f"{moved}; the estimate is the pallet's own surfaces' (pitch std {math.degrees(fit.pitch_std):.3f} deg, "
                       f"limit {math.degrees(limit):.3f})")
@@ -399,15 +343,6 @@ class MultiSensorTracker(PalletTracker):
             return estimate
         return TrackingEstimate.invalid(f"{moved}; the pallet's own surfaces too imprecise: {why}", integrity=estimate.integrity,
                                         load_shift=fit.load_shift, surfaces="pallet", **_numbers(estimate))
-
-    def _count_load_checks(self, check) -> None:
-        """One frame's load check: a failure in a row more, or none; ``latch_after`` in a row
-        and the load counts as moved (for the rest of the descent)."""
-        if not check.applicable:
-            return
-        self._load_fails = self._load_fails + 1 if check.failed else 0
-        if self._load_fails >= self.pallet_layer_params.latch_after and self._load_moved is None:
-            self._load_moved = check.note
 
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""
