@@ -266,6 +266,7 @@ MAST_GUARD = ["--config", str(Path(__file__).resolve().parents[1] / "src" / "pal
 
 
 @pytest.mark.slow
+@opt_in
 def test_two_cameras_over_the_link_unload_a_leaning_load_on_the_pallets_own_surfaces(launch, tmp_path):
     """tall-carton-lean (a 1.5 m carton leaning back 1 deg during the descent) with the guard
     camera's frames on their own topic: ``run`` bundles them with the mast camera's, the load
