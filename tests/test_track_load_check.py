@@ -24,7 +24,7 @@ from palletrack.synthetic import (
     tall_load_descent,
 )
 from palletrack.synthetic.scene import load_model
-from palletrack.tracking import MultiSensorTracker, SensorFrame, tracker_kwargs
+from palletrack.tracking import MultiSensorTracker, SensorFrame, pallet_layer_params, tracker_kwargs
 from palletrack.tracking.pallet_layer import LoadFootprint
 
 from test_track_multi import CHASSIS, MAST, PRESETS
@@ -132,6 +132,7 @@ def test_once_the_load_moved_a_frame_that_cannot_check_it_is_not_used(rig):
     assert all(est[k].surfaces == "pallet" for k in failed) and est[failed[0]].valid  # on the pallet's own surfaces
     for e in est[4:]:
         assert not e.valid and e.reason.startswith("the load moved on the pallet") and "no frame from guard" in e.reason, e.reason
+        assert e.unjudged  # the fit passed its gates: the controller waits for a frame the check can judge
 
 
 def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
@@ -152,6 +153,33 @@ def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     assert est[2].valid and est[2].surfaces == "pallet" and abs(_tilt_error_deg(est[2], frames[3])) < 0.10
     assert all(e.valid and e.surfaces == "pallet and load" for k, e in enumerate(est) if k != 2), [e.reason for e in est]
     assert est[6].sensors == ("mast",) and not np.isfinite(est[6].load_shift)  # not checked, and still used
+
+
+def test_a_required_load_check_that_cannot_judge_a_frame_makes_it_unjudged_not_a_guess(rig):
+    """With ``tracker.load_check_required`` a frame the check cannot judge (the guard camera
+    silent: the mast camera alone cannot tell a lean from a tilt) is invalid and
+    ``unjudged``, the same frame without the requirement is used; with the guard back the
+    estimates are valid and judged again. A rigid 1.2 m box, so the mast's fit is right: what
+    is tested is that nothing vouches for it."""
+    from dataclasses import replace
+
+    cfg, kin, sensors = rig
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=5, size=(1.0, 1.0, 1.2))
+    pick = [s for n in ("mast", "guard") for s in sensors if s.name == n]
+    use = ["mast", "guard"]
+    for required in (False, True):
+        t = MultiSensorTracker(kin, pick, pallet_layer=replace(pallet_layer_params(cfg), required=required), **tracker_kwargs(cfg))
+        t.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in use])
+        est = [t.update_frames([SensorFrame(n, clouds[k][n], frames[k].state) for n in (use if k != 2 else ["mast"])])
+               for k in range(1, 5)]
+        judged = [e for k, e in enumerate(est) if k != 1]
+        assert all(e.valid and not e.unjudged and np.isfinite(e.load_shift) for e in judged), [e.reason for e in est]
+        silent = est[1]
+        if not required:
+            assert silent.valid and not silent.unjudged and not np.isfinite(silent.load_shift)
+            continue
+        assert not silent.valid and silent.unjudged, silent.reason
+        assert "load check (tracker.load_check_required) cannot judge" in silent.reason and "no frame from guard" in silent.reason
 
 
 def test_a_required_load_check_that_cannot_be_built_stops_the_start(rig):

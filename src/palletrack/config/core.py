@@ -253,6 +253,9 @@ class ControllerConfig(ConfigModel):
     tilt_settle_deg: float = PosFloat
     aligned_frames_required: int = Field(ge=1)
     max_invalid_frames: int = Field(ge=1)
+    # an estimate the load check must judge and cannot (TrackingEstimate.unjudged): the fork
+    # stops and waits for one it can judge this long, then halts
+    unjudged_timeout_s: float = PosFloat
     stale_timeout_s: float = PosFloat
     camera_timeout_s: float = PosFloat
     max_roll_deg: float = PosFloat

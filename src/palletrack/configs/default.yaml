@@ -85,6 +85,7 @@ controller:
   tilt_settle_deg: 0.1          # tilt within this of its reference counts as settled
   aligned_frames_required: 2    # consecutive aligned frames (after release, fork still) to withdraw
   max_invalid_frames: 5         # consecutive invalid tracking frames before a halt
+  unjudged_timeout_s: 5.0       # the load check must judge and cannot: the fork stops and waits this long, then halts
   stale_timeout_s: 0.5          # no truck state for this long: halt
   camera_timeout_s: 1.0         # no camera frame for this long while tracking is needed: halt
   max_roll_deg: 2.0             # |pallet - fork roll| beyond this: halt (the fork cannot roll)

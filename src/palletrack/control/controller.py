@@ -152,6 +152,12 @@ class UnloadController(InputIntake, ResultHandling):
         if self._tracking_needed() and now - m.last_frame_rx > p.camera_timeout:
             return self._halt(info, f"no usable camera frame for {now - m.last_frame_rx:.2f} s{self._last_rejected()}")
 
+        waiting, halted = self._waiting(info, now)
+        if halted is not None:
+            return halted
+        if waiting:  # the load check must judge and cannot: stand still (the tilt holds its reference)
+            m.stall_ref = (now, s.fork_height)
+            return self._command(info, 0.0, 0.0)
         if self.phase is Phase.LOWERING:
             return self._lowering(info, now, s)
         if self.phase is Phase.ALIGNING:

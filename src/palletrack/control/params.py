@@ -25,6 +25,7 @@ class ControllerParams:
     tilt_settle: float = math.radians(0.1)
     aligned_frames: int = 2
     max_invalid_frames: int = 5
+    unjudged_timeout: float = 5.0
     stale_timeout: float = 0.5
     camera_timeout: float = 1.0
     max_roll: float = math.radians(2.0)
@@ -79,6 +80,7 @@ class ControllerParams:
             tilt_settle=c.tilt_settle,
             aligned_frames=c.aligned_frames_required,
             max_invalid_frames=c.max_invalid_frames,
+            unjudged_timeout=c.unjudged_timeout_s,
             stale_timeout=c.stale_timeout_s,
             camera_timeout=c.camera_timeout_s,
             max_roll=c.max_roll,

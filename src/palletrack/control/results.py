@@ -3,7 +3,9 @@
 
 - The start result: tracking runs (or the controller halts: it cannot track).
 - An update made for another phase than the current one is dropped; an invalid or too old
-  estimate counts towards ``max_invalid_frames``.
+  estimate counts towards ``max_invalid_frames``, except an ``unjudged`` one (the load
+  check must judge it and cannot): the fork stops and waits for a valid estimate, at most
+  ``unjudged_timeout`` (:meth:`ResultHandling._waiting`).
 - While withdrawing: the resting pallet's estimate is checked against its prior
   (:meth:`~palletrack.control.withdrawal.WithdrawalMonitor.check_estimate`).
 - Else: the paper's rule (``tilt_reference = tilt at the frame + relative_tilt`` when
@@ -25,7 +27,10 @@ from .intake import ACTIVE
 from .memory import StepInfo
 from .tracking_runner import TrackingResult
 
-__all__ = ["ResultHandling", "REACH_WINDOW"]
+__all__ = ["ResultHandling", "REACH_WINDOW", "WAIT_START", "WAIT_END"]
+
+#: How the events of a wait for the load check begin (experiments.records.load_check_wait).
+WAIT_START, WAIT_END = "stopped: waiting for the load check", "the load check judges again"
 
 #: Half-width of the window of reach readings averaged around a frame's stamp (s): 7 readings
 #: at 50 Hz; states after the frame are in by the time its estimate comes back.
@@ -65,6 +70,14 @@ class ResultHandling:
         info.estimates.append(est)
         info.estimate_stamps.append(r.frame_stamp)
         age = now - r.frame_stamp
+        if est.unjudged and age <= p.max_frame_age and self.needs_tracking and not withdrawing_job:
+            if m.unjudged_since is None:
+                m.unjudged_since = now
+                self._event(now, f"{WAIT_START} ({est.reason})")
+            m.unjudged_reason = est.reason
+            m.aligned.clear()  # not a verified estimate: the aligned frames start again
+            m.aligned_poses.clear()
+            return None
         if not est.valid or age > p.max_frame_age:
             m.invalid_frames += 1
             why = est.reason if not est.valid else f"estimate {age:.3f} s old when it arrived"
@@ -72,6 +85,10 @@ class ResultHandling:
                 return self._halt(info, f"tracking invalid for {m.invalid_frames} consecutive frames (last: {why})")
             return None
         m.invalid_frames = 0
+        if m.unjudged_since is not None:
+            m.waited_s += now - m.unjudged_since
+            self._event(now, f"{WAIT_END} after {now - m.unjudged_since:.1f} s: going on")
+            m.unjudged_since = None
         if est.surfaces == "pallet" and not m.load_moved:
             m.load_moved = True
             self._event(now, f"the load moved on its pallet ({math.degrees(est.load_shift):+.2f} deg off it): "
@@ -129,6 +146,17 @@ class ResultHandling:
             m.aligned.clear()
             m.aligned_poses.clear()
         return None
+
+    def _waiting(self, info: StepInfo, now: float) -> tuple[bool, ForkCommand | None]:
+        """Whether the fork stands still waiting for the load check (an ``unjudged``
+        estimate came, no valid one since), and the halt once it waited ``unjudged_timeout``."""
+        m, p = self.mem, self.params
+        if m.unjudged_since is None or self.phase not in (Phase.LOWERING, Phase.ALIGNING):
+            return False, None
+        if now - m.unjudged_since > p.unjudged_timeout:
+            return True, self._halt(info, f"the load check could not judge the estimates for {now - m.unjudged_since:.1f} s "
+                                          f"(last: {m.unjudged_reason})")
+        return True, None
 
     def _reach_offset(self, stamp: float, state) -> float:
         """How much to add to an estimate's x in o for its frame's reach reading's noise:

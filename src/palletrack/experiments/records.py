@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["DRAG_LIMIT_M", "OUTCOMES", "PHASES", "RunRecord", "classify", "phase_times"]
+from ..control.results import WAIT_END, WAIT_START
+
+__all__ = ["DRAG_LIMIT_M", "OUTCOMES", "PHASES", "RunRecord", "classify", "phase_times", "load_check_wait"]
 
 #: The phases an unload time is broken into (``RunRecord.phase_s``).
 PHASES = ("lowering", "aligning", "withdrawing")
@@ -52,6 +54,8 @@ class RunRecord:
     pallet_surface_estimates: int = 0
     # the worst |relative tilt error| of a valid estimate, against the truth at its frame's time (deg)
     max_tilt_error_deg: float | None = None
+    # seconds the fork stood still waiting for the load check to judge (load_check_wait)
+    load_check_wait_s: float = 0.0
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -74,6 +78,20 @@ def phase_times(events, t_end: float) -> dict[str, float]:
         if e0 in out:
             out[e0] += round(t1 - t0, 6)
     return out
+
+
+def load_check_wait(events, t_end: float) -> float:
+    """Seconds the fork stood still waiting for the load check, from the controller's
+    ``(t, event)`` log: each wait ends when the check judges again, at a halt or ``t_end``."""
+    total, since = 0.0, None
+    for t, e in events:
+        if e.startswith(WAIT_START) and since is None:
+            since = t
+        elif since is not None and (e.startswith(WAIT_END) or e.startswith("halted")):
+            total, since = total + (t - since), None
+    if since is not None:
+        total += t_end - since
+    return round(total, 3)
 
 
 def classify(

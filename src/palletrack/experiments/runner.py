@@ -21,7 +21,7 @@ from ..kinematics import make_kinematics
 from ..tracking import make_config_tracker
 from .estimates import EstimateLog, EstimateRecorder
 from .plots import plot_run, plot_summary
-from .records import RunRecord, classify, phase_times
+from .records import RunRecord, classify, load_check_wait, phase_times
 
 if TYPE_CHECKING:
     from ..sim import EpisodeLog, Recorder
@@ -166,6 +166,7 @@ def summarize(
         max_load_shift_deg=round(float(shift.max() * DEG), 3) if shift.size else None,
         pallet_surface_estimates=sum(1 for k in np.flatnonzero(ok) if k < len(est.surfaces) and est.surfaces[k] == "pallet"),
         max_tilt_error_deg=round(float(at_frame.max() * DEG), 3) if at_frame.size else None,
+        load_check_wait_s=load_check_wait(events, float(log.t[-1])),
         controller_mode=mode,
     )
 

@@ -55,6 +55,12 @@ class TrackingEstimate:
       one rigid body, the usual case) or ``"pallet"`` (the pallet's own surfaces alone: the
       load moved on the pallet, and the joint fit follows the load; ``load_shift`` says by
       how much).
+    - ``unjudged``: invalid only because the load check, which must judge this estimate
+      (``tracker.load_check_required``, or the load was seen to move on its pallet), could
+      not (a sensor dropped out, the pallet's own surfaces too few or too loose in this
+      frame); the fit itself passed its gates. The controller stops the fork and waits for
+      an estimate it can judge (``controller.unjudged_timeout_s``) instead of counting it
+      towards ``max_invalid_frames``.
     """
 
     valid: bool
@@ -78,6 +84,7 @@ class TrackingEstimate:
     missing: str | None = None
     load_shift: float = float("nan")
     surfaces: str = "pallet and load"
+    unjudged: bool = False
 
     @classmethod
     def invalid(cls, reason: str, **kwargs) -> "TrackingEstimate":

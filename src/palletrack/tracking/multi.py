@@ -19,9 +19,9 @@ at that stamp (:class:`SensorFrame`):
   present sensors' own start-frame RMSEs, weighted by their points), one estimate;
 - when the sensors see enough of the pallet's own surfaces to pin its pitch (a camera on
   the chassis at its front, at low lifts), a second fit of those alone
-  (:mod:`.pallet_layer`): the ``"load"`` check; a load that leaned on the pallet by more
-  than its limit makes the estimate invalid, and once it failed twice in a row so are
-  later ones that it cannot check.
+  (:mod:`.pallet_layer`, :mod:`.load_watch`): the ``"load"`` check; where the load leaned
+  on the pallet the estimate is that fit's. An estimate the check must judge and cannot
+  (the load seen to move, or ``load_check_required``) is invalid with ``unjudged`` set.
 
 A sensor that sends no frame is named in ``TrackingEstimate.missing``; tracking goes on
 with the others. ``start`` / ``update`` (one cloud of the reference sensor) still work.
@@ -310,16 +310,25 @@ class MultiSensorTracker(PalletTracker):
         watch.count(check)
         if fit is not None and fit.usable:
             if watch.takes_over(fit, reg.T_C_P, T_C_fork, prior is None):
-                return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
+                return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred, carried=prior is None)
             return replace(_with_check(estimate, check), load_shift=fit.load_shift)
         estimate = _with_check(estimate, check)
-        if watch.moved is not None and estimate.valid:
+        if not estimate.valid:
+            return estimate
+        if watch.moved is not None:
             # the load was seen to move on the pallet, and now nothing can tell them apart
-            return TrackingEstimate.invalid(f"the load moved on the pallet ({watch.moved}); now {why}",
-                                            integrity=estimate.integrity, **_numbers(estimate))
-        return estimate
+            why = f"the load moved on the pallet ({watch.moved}); now {why}"
+        elif p.required and prior is None:
+            # a fit of pallet and load the check must judge and cannot: a lean now would go unseen
+            why = f"the load check (tracker.load_check_required) cannot judge this frame: {why}"
+        else:
+            return estimate
+        # carried (no prior), the controller stops the fork and waits for a frame the check
+        # can judge; resting (withdrawal), it is an invalid frame as any
+        return TrackingEstimate.invalid(why, integrity=estimate.integrity, unjudged=prior is None, **_numbers(estimate))
 
-    def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
+    def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray, *,
+                        carried: bool) -> TrackingEstimate:
         """The estimate from the pallet's own surfaces alone: the load moved on the pallet
         (or is moving), so the joint fit follows the load; the layer's fit passes the same
         gates and the same precision limits as any fit."""
@@ -341,8 +350,9 @@ class MultiSensorTracker(PalletTracker):
             why = f"pitch std {math.degrees(fit.pitch_std):.3f} deg > {math.degrees(limit):.3f} deg"
         if why is None:
             return estimate
+        # nothing else can judge the pallet now: carried, the controller waits for a better frame
         return TrackingEstimate.invalid(f"{moved}; the pallet's own surfaces too imprecise: {why}", integrity=estimate.integrity,
-                                        load_shift=fit.load_shift, surfaces="pallet", **_numbers(estimate))
+                                        load_shift=fit.load_shift, surfaces="pallet", unjudged=carried, **_numbers(estimate))
 
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""
