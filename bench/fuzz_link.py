@@ -144,13 +144,18 @@ def fuzz_truck_sim(n: int, rng: random.Random, rate: float, out: Path) -> dict:
     moved = {k: ts["truth_range"][k] for k in STILL}
     # On a loaded machine the truck can fall behind and the kernel drop packets from its
     # socket's buffer (58 of 6000 with a sweep and the test suite running, load 4.9): those
-    # never reached it. Every packet that did must be rejected, and few may be dropped.
-    delivered = n - (drops or 0)
+    # never reached it, bad ones and the controller's alike (78, one of them a command, at
+    # load 4.9). Every packet that reached it is rejected or accepted; none of the bad ones
+    # accepted, none of the controller's rejected; few may be dropped. (A dropped command and
+    # an accepted bad packet would balance: with drops the counts bound that, they cannot
+    # exclude it; without drops they are exact.)
+    lost = drops or 0
+    accepted = ts["commands_accepted"]
     checks = {
         "no_crash": code == 0,
         "few_kernel_drops": drops is not None and drops <= 0.05 * n,
-        "every_bad_packet_rejected": rejected == delivered,
-        "accepted_exactly_the_controllers_commands": ts["commands_accepted"] == ctrl.sent,
+        "every_bad_packet_rejected": rejected + accepted == n + ctrl.sent - lost and n - lost <= rejected <= n,
+        "accepted_exactly_the_controllers_commands": ctrl.sent - lost <= accepted <= ctrl.sent and (lost > 0 or accepted == ctrl.sent),
         "no_command_taken_before_the_controller": ts["first_command_at_s"] >= ctrl.first_sent_at > alone_end,
         "never_moved": all(moved[k] <= STILL[k] for k in STILL),
     }

@@ -406,3 +406,22 @@ def test_no_withdrawal_while_the_tracker_says_the_pallet_is_still_carried():
             break
     assert Phase.WITHDRAWING not in phases
     assert cmd.phase is Phase.HALTED and "says released" in ctl.halt_reason
+
+
+# --- the start -------------------------------------------------------------------------
+def test_the_fork_stands_still_until_the_start_frames_state_has_settled():
+    """With ``start_settle`` the descent waits for that many seconds of truck states, and
+    the start frame's state comes off lines through them: a noisy tilt reading, frozen into
+    every later estimate, is averaged out."""
+    rng = np.random.default_rng(2)
+    ctl, tracker = make(FakeWorld(0.0), start_settle=0.6)
+    seen = []
+    tracker.start = lambda points, st: seen.append(st)
+    tilts = 0.5 * DEG + 0.03 * DEG * rng.standard_normal(60)
+    cmds = [ctl.step(0.02 * k, state(tilt=tilts[k], stamp=0.02 * k), CAM(0.02 * k)) for k in range(60)]
+    first = next(k for k, c in enumerate(cmds) if c.phase is Phase.LOWERING)
+    assert 0.6 <= 0.02 * first <= 0.62 and all(c.lift_velocity == 0.0 for c in cmds[:first])
+    assert cmds[first].lift_velocity < 0
+    (st,) = seen  # started once, on the frame of the step the descent began
+    assert st.stamp == pytest.approx(0.02 * first)
+    assert abs(st.tilt - 0.5 * DEG) < 0.02 * DEG

@@ -79,6 +79,33 @@ def test_history_smoothing_averages_the_reach_and_height_noise_and_follows_a_ste
     assert steady.at(0.58).fork_height == pytest.approx(1.0 + rate * 0.58, abs=1e-12)  # the newest: one-sided
 
 
+def test_the_settled_state_averages_the_tilt_too_and_follows_a_fork_moving_steadily():
+    """The start frame's state (``settled``): tilt, reach and height off lines through the
+    window's readings -- a still fork's reading noise cut to about 2/sqrt(n) (n = 31 in
+    0.6 s at 50 Hz: 0.36), a fork tilting at a constant rate followed exactly."""
+    rng = np.random.default_rng(5)
+    sigma = 0.03 * DEG
+    errs = []
+    for trial in range(40):
+        h = StateHistory(1.0)
+        for k in range(40):
+            h.add(ForkState(reach=0.3, fork_height=1.1, tilt=1.0 * DEG + sigma * rng.standard_normal(), limit_switch=True,
+                            stamp=0.02 * k))
+        errs.append((h.settled(0.78, 0.6).tilt - 1.0 * DEG, h.at(0.78).tilt - 1.0 * DEG))
+    rms = np.sqrt(np.mean(np.square(errs), axis=0)) / sigma
+    assert rms[0] < 0.5 and rms[1] > 0.75, rms
+    moving = StateHistory(1.0)
+    for k in range(40):
+        moving.add(state(0.02 * k, tilt=2.0 * DEG * 0.02 * k, h=1.1 - 0.05 * 0.02 * k))
+    s = moving.settled(0.7, 0.6)
+    assert s.tilt == pytest.approx(2.0 * DEG * 0.7, abs=1e-12) and s.fork_height == pytest.approx(1.1 - 0.05 * 0.7, abs=1e-12)
+    assert moving.settled(-0.1, 0.6) is None
+    short = StateHistory(1.0)
+    short.add(state(0.0, tilt=0.1))
+    short.add(state(0.02, tilt=0.2))
+    assert short.settled(0.01, 0.6) == short.at(0.01)  # two readings: no line, interpolated
+
+
 def test_history_answers_only_inside_what_it_knows():
     h = StateHistory(0.5, max_extrapolation_s=0.05)
     for k in range(100):

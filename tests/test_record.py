@@ -136,10 +136,10 @@ def test_replay_with_the_recorded_config_gives_identical_estimates(recorded, tmp
 
 
 def test_replay_with_another_setting_runs_and_reports(recorded, tmp_path):
-    path, _, _ = recorded
+    path, _, est = recorded
     report = replay_bag(path, overrides=["tracker.num_measured_points=1500"], workdir=tmp_path)
     s = report.summary()
-    assert s["updates"] == 15 and s["overrides"] == ["tracker.num_measured_points=1500"]
+    assert s["updates"] == int(np.sum(np.isfinite(est.valid))) + 1 and s["overrides"] == ["tracker.num_measured_points=1500"]
     assert not s["identical"]
     assert "replayed" in report.table()
 

@@ -92,8 +92,9 @@ def test_a_foreign_bag_replays_with_the_topic_and_joint_mapping(foreign, tmp_pat
     path, recorded = foreign
     # interpolated, not smoothed (controller.state_smoothing_s): the script's height holds
     # still up to its first frame, then falls; a line through the 0.2 s of readings across
-    # that corner is off by up to 0.5 mm
-    cfg = load_config(overrides={"controller.state_smoothing_s": 0.0})
+    # that corner is off by up to 0.5 mm; and no start settle (controller.start_settle_s):
+    # the script's first frame starts the tracker
+    cfg = load_config(overrides={"controller.state_smoothing_s": 0.0, "controller.start_settle_s": 0.0})
     report = replay_bag(path, cfg, workdir=tmp_path, topics=TopicMap.parse(TOPICS), joints=JointMap.parse(NAMES))
     assert report.mode == "frames" and report.starts == 1 and not report.start_errors
     assert len(report.rows) == len(recorded) - 1  # the first frame started the tracker

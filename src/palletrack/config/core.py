@@ -281,6 +281,10 @@ class ControllerConfig(ConfigModel):
     # reach and fork height at a frame's stamp: a least-squares line through the readings this
     # close to it (0: interpolated between the two around it; control.history)
     state_smoothing_s: float = NonNegFloat
+    # the fork stands still this long before the start frame (every estimate is measured
+    # against it): its reach, fork height and tilt are lines through these readings (0: the
+    # descent starts at once, the start frame's state as any frame's)
+    start_settle_s: float = NonNegFloat
     mode: Literal["paper", "fast"] = "paper"
     fast: FastModeConfig
 

@@ -106,6 +106,7 @@ controller:
   withdraw_odometry_drift: 0.005  # odometry may be off by this fraction of the travel: both limits grow by it
   state_history_s: 1.0          # truck states kept to interpolate the state at a frame's stamp
   state_smoothing_s: 0.2        # reach, fork height at a frame: a line through the readings within this (0: interpolated)
+  start_settle_s: 0.6           # the fork stands still this long before the start frame; its state: lines through these readings
   mode: paper                   # paper | fast (camera-rate tracking: faster descent and withdrawal)
   fast:
     lower_speed_m_s: 0.15       # while the pallet is carried well above the surface

@@ -134,6 +134,9 @@ class UnloadController(InputIntake, ResultHandling):
         s = m.last_state
 
         if self.phase is Phase.IDLE:
+            if not self._ready_to_start(now, frame):
+                return self._hold(info)  # the fork stands still: the start frame's state settles
+            m.lowering_from = now
             m.start_height = s.fork_height
             m.tilt_reference = s.tilt
             m.stall_ref = (now, s.fork_height)
@@ -165,6 +168,17 @@ class UnloadController(InputIntake, ResultHandling):
         if self.phase is Phase.WITHDRAWING:
             return self._withdrawing(info, now, s)
         raise AssertionError(f"unhandled phase {self.phase}")
+
+    def _ready_to_start(self, now: float, frame: Frame | None) -> bool:
+        """Whether the descent may begin: ``start_settle`` s of truck states kept (the fork
+        standing still) and, when tracking, a camera frame in this step to start on (at
+        most ``camera_timeout`` longer: then the camera watchdog speaks)."""
+        p = self.params
+        if p.start_settle <= 0:
+            return True
+        if self.history.span < p.start_settle:
+            return False
+        return self.runner is None or frame is not None or now - self.mem.t0 > p.start_settle + p.camera_timeout
 
     def halt(self, now: float, reason: str) -> ForkCommand:
         """Stop for a reason found outside the controller (a truck fault bit, Ctrl-C): zero

@@ -21,6 +21,10 @@ points (a camera on the chassis against one on the mast); their readings' noise 
 one's points against the other's by a reading's noise (bench/load_shift.py). The tilt
 and the odometry stay interpolated: the tilt changes its rate within a fraction of a
 second while the fork aligns, where a line over 0.2 s would lag.
+
+:meth:`StateHistory.settled` reads the tilt too off such a line, over a longer window: for
+the start frame, whose state every later estimate is measured against (its reading's noise
+is frozen into the reference for the whole descent), taken while the fork stands still.
 """
 
 from __future__ import annotations
@@ -81,6 +85,11 @@ class StateHistory:
     def newest(self) -> ForkState | None:
         return self._states[-1] if self._states else None
 
+    @property
+    def span(self) -> float:
+        """Seconds between the oldest and the newest state kept (0 with fewer than two)."""
+        return self._stamps[-1] - self._stamps[0] if len(self._stamps) > 1 else 0.0
+
     def add(self, state: ForkState) -> None:
         """Append a state; its ``stamp`` must be finite and newer than the newest kept."""
         if state.stamp is None or not math.isfinite(state.stamp):
@@ -108,14 +117,31 @@ class StateHistory:
         state = self._interpolated(t)
         if state is None or self.smoothing_s <= 0:
             return state
+        near = self._window(t, self.smoothing_s)
+        if len(near) < 3:
+            return state
+        return replace(state, reach=_line_at(near, t, "reach"), fork_height=_line_at(near, t, "fork_height"))
+
+    def settled(self, t: float, window_s: float) -> ForkState | None:
+        """The state at ``t`` with the reach, fork height and tilt read off least-squares
+        lines through the readings of the ``window_s`` up to ``t`` (``at(t)`` with fewer
+        than three): the start frame's state, the fork standing still, a reading's noise
+        averaged to about 2/sqrt(n) of it (a fork moving at constant rates followed exactly)."""
+        state = self._interpolated(t)
+        if state is None:
+            return None
+        near = self._window(t, window_s)
+        if len(near) < 3:
+            return self.at(t)
+        return replace(state, reach=_line_at(near, t, "reach"), fork_height=_line_at(near, t, "fork_height"),
+                       tilt=_line_at(near, t, "tilt"))
+
+    def _window(self, t: float, window_s: float) -> list[ForkState]:
         # the window's ends 1 us out: a recorded stamp (whole ns) and the controller's own (a float)
         # of a reading at an end land on the same side (replay gives the same state)
-        lo = bisect.bisect_left(self._stamps, t - self.smoothing_s - _EDGE)
+        lo = bisect.bisect_left(self._stamps, t - window_s - _EDGE)
         hi = bisect.bisect_right(self._stamps, t + _EDGE)
-        if hi - lo < 3:
-            return state
-        near = [self._states[k] for k in range(lo, hi)]
-        return replace(state, reach=_line_at(near, t, "reach"), fork_height=_line_at(near, t, "fork_height"))
+        return [self._states[k] for k in range(lo, hi)]
 
     def _interpolated(self, t: float) -> ForkState | None:
         n = len(self._states)

@@ -88,12 +88,15 @@ class InputIntake:
         if reason is not None:
             self._reject(now, "camera frame", reason)
             return None
-        state = self.history.at(frame.stamp)
+        # the start frame, taken with the fork standing still: every estimate is measured
+        # against its state, so its readings' noise is averaged out
+        settle = self.params.start_settle if not m.start_submitted and frame.stamp <= (m.lowering_from or -math.inf) else 0.0
+        state = self._state_at(frame.stamp, settle)
         if state is None:
             self._reject(now, "camera frame", f"no truck state at the frame's time {frame.stamp:.3f} s")
             return None
         m.last_frame_rx = now
-        others = self._other_frames(now, frame)
+        others = self._other_frames(now, frame, settle)
         fast_surface = (self.params.mode == "fast" and self.needs_tracking and self.phase is Phase.LOWERING
                         and not m.touched)
         extra = fast.surface_job(self.kin, frame, state) if fast_surface else None
@@ -109,13 +112,17 @@ class InputIntake:
         self.runner.submit(TrackingJob(frame, state, "update", prior, extra, others), now)
         return None
 
-    def _other_frames(self, now: float, frame: Frame) -> tuple[SensorFrame, ...]:
+    def _state_at(self, stamp: float, settle: float) -> ForkState | None:
+        return self.history.settled(stamp, settle) if settle > 0 else self.history.at(stamp)
+
+    def _other_frames(self, now: float, frame: Frame, settle: float) -> tuple[SensorFrame, ...]:
         """The other sensors' frames delivered with ``frame`` (several sensors), each paired
-        with the fork state at its own stamp; one the history cannot place is left out."""
+        with the fork state at its own stamp (``settle``: the start's, :meth:`_take_frame`);
+        one the history cannot place is left out."""
         out = []
         for o in frame.others:
             problem = malformed_frame(o) or self.gate.other_frame(o, now)
-            st = self.history.at(o.stamp) if problem is None else None
+            st = self._state_at(o.stamp, settle) if problem is None else None
             if st is None:
                 self._reject(now, f"{o.sensor} frame", problem or f"no truck state at the frame's time {o.stamp:.3f} s")
                 continue

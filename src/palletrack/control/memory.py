@@ -54,6 +54,7 @@ class Memory:
     estimate_stamp: float = -math.inf  # its frame's stamp
     estimate_state: ForkState | None = None  # the fork state at that frame
     start_submitted: bool = False
+    lowering_from: float | None = None  # when the descent began (the fork stood still before)
     tracking: bool = False
     release_height: float | None = None
     align_since: float | None = None

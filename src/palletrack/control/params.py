@@ -37,6 +37,7 @@ class ControllerParams:
     max_frame_age: float = 0.5
     state_history: float = 1.0
     state_smoothing: float = 0.0
+    start_settle: float = 0.0
     switch_debounce: float = 0.1
     # phases
     align_timeout: float = 15.0
@@ -63,6 +64,9 @@ class ControllerParams:
     def __post_init__(self):
         if self.mode not in ("paper", "fast"):
             raise ValueError(f"mode must be 'paper' or 'fast', got {self.mode!r}")
+        if not 0.0 <= self.start_settle <= self.state_history:
+            raise ValueError(f"start_settle_s ({self.start_settle}) must lie in [0, state_history_s ({self.state_history})]: "
+                             "the history keeps the readings it averages")
 
     @classmethod
     def from_config(cls, c) -> "ControllerParams":
@@ -91,6 +95,7 @@ class ControllerParams:
             max_frame_age=c.max_frame_age_s,
             state_history=c.state_history_s,
             state_smoothing=c.state_smoothing_s,
+            start_settle=c.start_settle_s,
             switch_debounce=c.limit_switch_debounce_s,
             align_timeout=c.align_timeout_s,
             withdraw_distance_tolerance=c.withdraw_distance_tolerance_m,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,7 @@ def replay_bag(path: Path | str, cfg=None, overrides: list[str] = (), workdir: P
         _replay_calls(bag, frames, unproject, tracker, truth, report)
     else:
         _replay_frames(bag, frames, bag.states(topics, joints), unproject, tracker, truth, report,
-                       cfg.controller.state_history_s, cfg.controller.state_smoothing_s)
+                       cfg.controller.state_history_s, cfg.controller.state_smoothing_s, cfg.controller.start_settle_s)
     return report
 
 
@@ -125,7 +126,8 @@ def _replay_calls(bag, frames, unproject, tracker, truth, report) -> None:
         report.rows.append(_row(key, est, state, truth, recorded=c))
 
 
-def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float, smoothing_s: float) -> None:
+def _replay_frames(bag, frames, states, unproject, tracker, truth, report, history_s: float, smoothing_s: float,
+                   settle_s: float) -> None:
     from ..control.history import StateHistory
 
     history = StateHistory(history_s, smoothing_s=smoothing_s)
@@ -141,6 +143,10 @@ def _replay_frames(bag, frames, states, unproject, tracker, truth, report, histo
         if state is None:
             report.skipped.append(f"no truck state at the frame's time {t:.3f} s")
             continue
+        if not tracker.started:
+            if history.span < settle_s:
+                continue  # the controller's start frame waits for settle_s of states (control.controller)
+            state = history.settled(t, settle_s) if settle_s > 0 else state
         points = unproject.cloud(depth_m(img))
         if not tracker.started:
             report.starts += 1
@@ -241,6 +247,11 @@ def _replay_sensors(path, cfg, topics: TopicMap, joints, truth: dict, report) ->
             frames.append(SensorFrame(f.sensor, f.points_C, st, f.stamp))
         if not frames:
             continue
+        settle = cfg.controller.start_settle_s
+        if not tracker.started and settle > 0:
+            if history.span < settle:
+                continue  # the controller's start frame waits for settle_s of states (control.controller)
+            frames = [replace(f, state=history.settled(f.stamp, settle)) for f in frames]
         latest = max(frames, key=lambda f: f.stamp)
         if not tracker.started:
             report.starts += 1
