@@ -75,9 +75,7 @@ class ResultHandling:
                 m.unjudged_since = now
                 self._event(now, f"{WAIT_START} ({est.reason})")
             m.unjudged_reason = est.reason
-            m.aligned.clear()  # not a verified estimate: the aligned frames start again
-            m.aligned_poses.clear()
-            return None
+            return None  # as an invalid one, it neither counts as aligned nor breaks the count
         if not est.valid or age > p.max_frame_age:
             m.invalid_frames += 1
             why = est.reason if not est.valid else f"estimate {age:.3f} s old when it arrived"

@@ -56,11 +56,11 @@ class LoadWatch:
         self._T_fork_layer: np.ndarray | None = None  # and relative to the fork (the pallet carried)
         self._agreed: list[float] = []  # the layer's raw pitch against the joint fit, while they agreed
 
-    def guess(self, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray, carried: bool, joint_valid: bool) -> np.ndarray:
-        """Where this frame's layer fit starts: where the last one sat relative to the joint
-        fit; once the load has moved (or the joint fit is invalid) and the pallet rides the
-        fork, the last layer fit carried by the fork (the joint fit follows the load)."""
-        if carried and self._T_fork_layer is not None and (self.moved is not None or not joint_valid):
+    def guess(self, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray, joint_valid: bool) -> np.ndarray:
+        """Where this frame's layer fit starts (the pallet carried): where the last one sat
+        relative to the joint fit; once the load has moved (or the joint fit is invalid),
+        the last layer fit carried by the fork (the joint fit follows the load)."""
+        if self._T_fork_layer is not None and (self.moved is not None or not joint_valid):
             return T_C_fork @ self._T_fork_layer
         return T_C_P_joint @ self._T_joint_layer
 
@@ -87,7 +87,7 @@ class LoadWatch:
         if self._fails >= self.params.latch_after and self.moved is None:
             self.moved = check.note
 
-    def takes_over(self, fit: LayerFit, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray, carried: bool) -> bool:
+    def takes_over(self, fit: LayerFit, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray) -> bool:
         """A usable layer ``fit`` seen: remember where it sat; True when it is the estimate
         (the load moved, or the two fits disagree beyond the layer's own noise and the layer
         is precise enough), else it counts towards the layer's offset and scatter.
@@ -98,8 +98,7 @@ class LoadWatch:
         be (the check judges it)."""
         p = self.params
         self._T_joint_layer = se3.invert(T_C_P_joint) @ fit.registration.T_C_P
-        if carried:
-            self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
+        self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
         calibrated = len(self._agreed) >= _OFFSET_FRAMES
         limit = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std, _TAKEOVER_SPREADS * self.spread())
         if self.moved is not None or (abs(fit.load_shift) > limit and fit.pitch_std <= LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):

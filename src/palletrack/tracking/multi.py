@@ -286,7 +286,10 @@ class MultiSensorTracker(PalletTracker):
         the pallet layer registered from that fit (where the last layer fit sat relative to
         it), the load's verdict added; where the load has moved on the pallet (the layer and
         the joint fit more than ``takeover`` apart, or the load counted as moved) the
-        estimate is the layer's own fit (:meth:`_layer_estimate`)."""
+        estimate is the layer's own fit (:meth:`_layer_estimate`). The pallet resting
+        (``prior``: withdrawal), the check does not run: the joint fit is the estimate, or,
+        once the load moved, the layer's fit for the pallet's position
+        (:meth:`_resting_layer`)."""
         layer, p = self._layer, self.pallet_layer_params
         reg = self._last_registration  # the fit behind ``estimate``
         if layer is None or reg is None:
@@ -299,7 +302,9 @@ class MultiSensorTracker(PalletTracker):
         T_C_fork = self.kinematics.T_C_fork(state)
         T_C_P_pred = predict_pallet(ref.T_C0_fork, ref.T_C0_P, T_C_fork, self.kinematics.T_o_rgbd(state), prior)
         watch = self._watch
-        guess = watch.guess(reg.T_C_P, T_C_fork, prior is None, estimate.valid)
+        if prior is not None:  # resting (withdrawal): only the pallet's position is used, the drag check's
+            return estimate if watch.moved is None else self._resting_layer(bundle, state, estimate, T_C_fork, T_C_P_pred)
+        guess = watch.guess(reg.T_C_P, T_C_fork, estimate.valid)
         measured = self._measure_layer(bundle, guess)
         fit = None
         if measured.shape[0] >= p.min_points:
@@ -309,8 +314,8 @@ class MultiSensorTracker(PalletTracker):
         check = load_check(fit, p, None if fit is not None else why)
         watch.count(check)
         if fit is not None and fit.usable:
-            if watch.takes_over(fit, reg.T_C_P, T_C_fork, prior is None):
-                return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred, carried=prior is None)
+            if watch.takes_over(fit, reg.T_C_P, T_C_fork):
+                return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
             return replace(_with_check(estimate, check), load_shift=fit.load_shift)
         estimate = _with_check(estimate, check)
         if not estimate.valid:
@@ -318,17 +323,42 @@ class MultiSensorTracker(PalletTracker):
         if watch.moved is not None:
             # the load was seen to move on the pallet, and now nothing can tell them apart
             why = f"the load moved on the pallet ({watch.moved}); now {why}"
-        elif p.required and prior is None:
+        elif p.required:
             # a fit of pallet and load the check must judge and cannot: a lean now would go unseen
             why = f"the load check (tracker.load_check_required) cannot judge this frame: {why}"
         else:
             return estimate
-        # carried (no prior), the controller stops the fork and waits for a frame the check
-        # can judge; resting (withdrawal), it is an invalid frame as any
-        return TrackingEstimate.invalid(why, integrity=estimate.integrity, unjudged=prior is None, **_numbers(estimate))
+        # the controller stops the fork and waits for a frame the check can judge
+        return TrackingEstimate.invalid(why, integrity=estimate.integrity, unjudged=True, **_numbers(estimate))
 
-    def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray, *,
-                        carried: bool) -> TrackingEstimate:
+    def _resting_layer(self, bundle: "_Bundle", state: ForkState, estimate: TrackingEstimate, T_C_fork: np.ndarray,
+                       T_C_P_pred: np.ndarray) -> TrackingEstimate:
+        """Withdrawal after the load moved: the estimate is the pallet layer's fit with its
+        pitch and roll held at the resting pallet's prior (the prediction), for its position
+        (the drag check's). From a reversing truck the layer is mostly the deck's near edge,
+        whose free pitch fell into minima 3-6 deg and 30-60 mm off in half the frames at a
+        fitness of 0.99 (sweep-tall run 9): those fits were caught as too loose, and six in a
+        row halted a withdrawal that was going well."""
+        p, layer, moved = self.pallet_layer_params, self._layer, self._watch.moved
+        held = replace(self.registration, locked_dofs=tuple(sorted(set(self.registration.locked_dofs) | {"pitch", "roll"})))
+        measured = self._measure_layer(bundle, T_C_P_pred)
+        if measured.shape[0] < p.min_points:
+            return TrackingEstimate.invalid(f"the load moved on the pallet ({moved}); now only {measured.shape[0]} points of the "
+                                            "pallet's own surfaces in this frame", **_numbers(estimate))
+        reg = register(layer.reference, measured, T_C_P_pred, held, T_C_P_pred)
+        numbers, rejected = gate_fit(reg, T_C_P_pred, self.gates, held.max_iterations, len(layer.reference))
+        resting = "the pallet rests: its own surfaces, pitch and roll held at its prior"
+        if rejected is not None:
+            return replace(rejected, reason=f"the load moved on the pallet; {resting}: {rejected.reason}", surfaces="pallet")
+        check = Check("pallet", float("nan"), float("nan"), applicable=False, note=resting)
+        out = self._estimate(reg.T_C_P, state, T_C_fork, Integrity.of((check,)), numbers, surfaces="pallet")
+        why = _imprecise(out, held.free_indices, self.max_pitch_std, self.max_z_std)
+        if why is None:
+            return out
+        return TrackingEstimate.invalid(f"the load moved on the pallet; {resting}: too imprecise: {why}", surfaces="pallet",
+                                        integrity=out.integrity, **_numbers(out))
+
+    def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
         """The estimate from the pallet's own surfaces alone: the load moved on the pallet
         (or is moving), so the joint fit follows the load; the layer's fit passes the same
         gates and the same precision limits as any fit."""
@@ -350,9 +380,9 @@ class MultiSensorTracker(PalletTracker):
             why = f"pitch std {math.degrees(fit.pitch_std):.3f} deg > {math.degrees(limit):.3f} deg"
         if why is None:
             return estimate
-        # nothing else can judge the pallet now: carried, the controller waits for a better frame
+        # nothing else can judge the pallet now: the controller waits for a better frame
         return TrackingEstimate.invalid(f"{moved}; the pallet's own surfaces too imprecise: {why}", integrity=estimate.integrity,
-                                        load_shift=fit.load_shift, surfaces="pallet", unjudged=carried, **_numbers(estimate))
+                                        load_shift=fit.load_shift, surfaces="pallet", unjudged=True, **_numbers(estimate))
 
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""
