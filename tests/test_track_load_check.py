@@ -135,6 +135,31 @@ def test_once_the_load_moved_a_frame_that_cannot_check_it_is_not_used(rig):
         assert e.unjudged  # the fit passed its gates: the controller waits for a frame the check can judge
 
 
+def test_once_the_load_moved_the_resting_pallet_is_tracked_on_its_own_surfaces_pitch_held(rig):
+    """Withdrawal (a prior: the pallet rests) after the load moved: the estimate is the
+    pallet layer's fit with pitch and roll held at the prior's, for the drag check's
+    position; the joint fit (the leaning load's) is not used. Before the load moved, the
+    resting estimate is the joint fit, unchecked."""
+    frames, clouds, _ = _leaning(rig, "box", 0.7, size=(1.0, 1.0, 1.2), full_at=3)
+    names = ["mast", "guard"]
+    tracker, est = _track(rig, frames, clouds, names)
+    assert tracker._watch.moved is not None and est[-1].valid and est[-1].surfaces == "pallet"
+    last, k = est[-1], len(frames) - 1
+    prior = np.array(last.T_o_pallet)
+    prior[0, 3] += 0.002  # the prior a little off in x, as odometry leaves it: the fit finds the pallet
+    prior = prior @ se3.rot_y(math.radians(0.3))  # and a little off in pitch: held there
+    resting = tracker.update_frames([SensorFrame(n, clouds[k][n], frames[k].state) for n in names], prior_T_o_pallet=prior)
+    assert resting.valid and resting.surfaces == "pallet", resting.reason
+    assert abs(resting.T_o_pallet[0, 3] - last.T_o_pallet[0, 3]) < 0.001  # the pallet's position, not the prior's
+    assert abs(se3.pitch(resting.T_o_pallet) - se3.pitch(prior)) < 1e-9  # pitch held at the prior's
+    assert not any(c.name == "load" for c in resting.integrity.checks)
+    # the same load riding its pallet: the resting estimate is the joint fit's
+    frames, clouds, _ = _leaning(rig, "box", 0.0, size=(1.0, 1.0, 1.2), n=4)
+    tracker, est = _track(rig, frames, clouds, names)
+    rigid = tracker.update_frames([SensorFrame(n, clouds[3][n], frames[3].state) for n in names], prior_T_o_pallet=est[-1].T_o_pallet)
+    assert rigid.valid and rigid.surfaces == "pallet and load" and not np.isfinite(rigid.load_shift)
+
+
 def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     """The load sways 1 deg at one frame only: that frame's estimate is the pallet's own
     surfaces', the ones after it are fits of pallet and load again, and so is a frame the
