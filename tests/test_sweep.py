@@ -291,24 +291,28 @@ def test_the_report_counts_load_check_outcomes_by_whether_the_load_leaned(tmp_pa
     template = read_rows(tmp_path)[0][0]
     load_halt = "tracking invalid for 6 consecutive frames (last: the load moved on the pallet (...); now only 12 points)"
 
-    def row(index, lean, outcome, halt=None, judged=40, shift=0.1, tilt=0.1, err=0.05, surfaces=0):
+    def row(index, lean, outcome, halt=None, judged=40, shift=0.1, tilt=0.1, err=0.05, surfaces=0, wait=0.0):
         rec = {**(template["record"] or {}), "halt_reason": halt, "load_check_judged": judged, "max_load_shift_deg": shift,
                "invalid_estimates": 6 if halt else 0, "final_true_relative_tilt_deg": tilt, "max_tilt_error_deg": err,
-               "pallet_surface_estimates": surfaces}
+               "pallet_surface_estimates": surfaces, "load_check_wait_s": wait}
         return {**template, "index": index, "outcome": outcome, "fault": "none", "feasible": True, "record": rec,
                 "values": {**template["values"], "sim.load.carton.lean_deg": lean}}
 
+    waited_out = "the load check could not judge the estimates for 5.0 s (last: ...)"
     rows = [row(0, 0.0, "completed"), row(1, 0.0, "halted", load_halt, shift=0.3),
-            row(2, 0.8, "completed", shift=0.8, err=0.08, surfaces=40), row(3, 1.2, "completed", judged=0, shift=None, tilt=1.1, err=1.1),
-            row(4, 0.5, "halted", "the pallet needs a fork tilt of -6.4 deg", surfaces=3)]
+            row(2, 0.8, "completed", shift=0.8, err=0.08, surfaces=40, wait=1.5), row(3, 1.2, "completed", judged=0, shift=None, tilt=1.1, err=1.1),
+            row(4, 0.5, "halted", "the pallet needs a fork tilt of -6.4 deg", surfaces=3),
+            row(5, 0.8, "halted", waited_out, err=0.3, wait=5.1, surfaces=2)]
     text = report_markdown(read_meta(tmp_path), rows)
-    # lean 0: 2 runs, 1 completed (parallel), 1 halted by the load check; leaning: 3 runs, 2
-    # completed, 1 of them parallel (on the pallet's surfaces), one never judged and 1.1 deg off
-    assert "| rides its pallet (lean 0) | 2 | 1 | 1 | 0 | 1 | 0 | 0 | 0 | 0.05° | 0.05° | 0.20° | 0.30° |" in text
-    assert "| leans | 3 | 2 | 1 | 2 | 0 | 1 | 0 | 1 | 0.08° | 1.10° | 0.45° | 0.80° |" in text
+    # lean 0: 2 runs, 1 completed (parallel), 1 halted by the load check; leaning: 4 runs, 2
+    # completed, 1 of them parallel (on the pallet's surfaces), one never judged and 1.1 deg off,
+    # one halted after waiting 5.1 s for the check (two waited: median 3.3 s), two over 0.25 deg
+    lines = {ln.split(" | ")[0]: ln for ln in text.splitlines() if ln.startswith(("| rides its pallet", "| leans |"))}
+    assert lines["| rides its pallet (lean 0)"] == "| rides its pallet (lean 0) | 2 | 1 | 1 | 0 | 1 | 0 | 0 | 0 | 0 | — | 0.05° | 0.05° | 0 | 0.20° | 0.30° |"
+    assert lines["| leans"] == "| leans | 4 | 2 | 1 | 3 | 1 | 1 | 0 | 1 | 2 | 3.30 s | 0.19° | 1.10° | 2 | 0.10° | 0.80° |"
     assert "### Load riding its pallet, halted by the load check (1)\n\n- run 1 " in text
-    assert "### A valid estimate more than 0.10° off (1)\n\n- run 3 " in text
-    assert "### Leaning load, not unloaded with the fork parallel to the pallet (2)" in text and "- run 3 " in text and "- run 4 " in text
+    assert "### A valid estimate more than 0.25° off (2)\n\n- run 3 " in text and "- run 5 " in text
+    assert "### Leaning load, not unloaded with the fork parallel to the pallet (3)" in text and "- run 3 " in text and "- run 4 " in text
     # a sweep without leaning loads or a load check has no such section
     plain_rows = [{**r, "values": template["values"], "record": template["record"]} for r in rows[:1]]
     assert "## Loads that lean" not in report_markdown(read_meta(tmp_path), plain_rows)

@@ -5,7 +5,9 @@
 Runs split into loads that ride their pallet (lean 0) and loads that lean. Where the joint
 fit of pallet and load leans off the pallet's own surfaces, the estimates are fits of those
 surfaces ("on the pallet's own surfaces": runs with such a valid estimate); a halt by the
-load check is a frame the check could no longer judge after the load moved. Outcomes are the
+load check is a frame the check could no longer judge after the load moved, or a wait for it
+longer than ``controller.unjudged_timeout_s`` ("waited": runs whose fork stood still waiting
+for the check to judge, ``load_check_wait_s``). Outcomes are the
 simulator's (drag from the pallet's motion, the final relative tilt of fork and pallet);
 "worst valid tilt error" is each run's worst valid estimate against the truth at its frame's
 time; "halted by the load check" is read from the controller's halt reason.
@@ -28,7 +30,7 @@ def _rec(row: Mapping[str, Any], key: str) -> Any:
 def halted_by_load_check(row: Mapping[str, Any]) -> bool:
     """Whether the controller halted on the load check (its reason names it)."""
     reason = _rec(row, "halt_reason") or row.get("halt_reason") or ""
-    return row.get("outcome") == "halted" and ("load: " in reason or "moved on the pallet" in reason)
+    return row.get("outcome") == "halted" and ("load: " in reason or "moved on the pallet" in reason or "load check" in reason)
 
 
 def _applies(rows: list[dict]) -> bool:
@@ -57,23 +59,29 @@ def load_check_section(rows: list[dict], table, run_list) -> str | None:
         xs = [x for r in rs if (x := _rec(r, key)) is not None]
         return [_fmt(statistics.median(xs) if xs else None), _fmt(max(xs) if xs else None)]
 
+    def waited(rs: list[dict]) -> list[Any]:
+        xs = [x for r in rs if (x := _rec(r, "load_check_wait_s") or 0.0) > 0]
+        return [len(xs), _fmt(statistics.median(xs) if xs else None, " s")]
+
     def line(label: str, rs: list[dict]) -> list[Any]:
         return [label, len(rs), sum(r["outcome"] == "completed" for r in rs), sum(parallel(r) for r in rs),
                 sum((_rec(r, "pallet_surface_estimates") or 0) > 0 for r in rs), sum(halted_by_load_check(r) for r in rs),
                 sum(r["outcome"] == "halted" and not halted_by_load_check(r) for r in rs),
                 sum(r["outcome"] == "dragged" for r in rs), sum((_rec(r, "load_check_judged") or 0) == 0 for r in rs),
-                *spread(rs, "max_tilt_error_deg"), *spread(rs, "max_load_shift_deg")]
+                *waited(rs), *spread(rs, "max_tilt_error_deg"),
+                sum((_rec(r, "max_tilt_error_deg") or 0.0) > 0.25 for r in rs), *spread(rs, "max_load_shift_deg")]
 
     out.append(table(["load", "runs", "completed", "of them fork within 0.25° of the pallet", "on the pallet's own surfaces",
-                      "halted by the load check", "halted, other reason", "dragged", "never judged",
-                      "worst valid tilt error (median of runs)", "(worst run)", "max \\|load shift\\| (median of runs)",
-                      "(worst run)"], [line("rides its pallet (lean 0)", rigid), line("leans", leaning)]) + "\n")
+                      "halted by the load check", "halted, other reason", "dragged", "never judged", "waited for the check",
+                      "wait (median of those)", "worst valid tilt error (median of runs)", "(worst run)", "runs with one > 0.25°",
+                      "max \\|load shift\\| (median of runs)", "(worst run)"],
+                     [line("rides its pallet (lean 0)", rigid), line("leans", leaning)]) + "\n")
     false_alarms = [r for r in rigid if halted_by_load_check(r)]
     out.append(f"### Load riding its pallet, halted by the load check ({len(false_alarms)})\n")
     out.append(run_list(false_alarms, [("max shift", lambda r: _fmt(_rec(r, "max_load_shift_deg"))),
                                        ("reason", lambda r: _rec(r, "halt_reason"))]) + "\n")
-    off = [r for r in done if (_rec(r, "max_tilt_error_deg") or 0.0) > 0.10]
-    out.append(f"### A valid estimate more than 0.10° off ({len(off)})\n")
+    off = [r for r in done if (_rec(r, "max_tilt_error_deg") or 0.0) > 0.25]
+    out.append(f"### A valid estimate more than 0.25° off ({len(off)})\n")
     out.append(run_list(off, [
         ("lean", lambda r: f"{(r.get('values') or {}).get(_LEAN, 0.0):g}°"), ("worst error", lambda r: _fmt(_rec(r, "max_tilt_error_deg"))),
         ("on the pallet's own surfaces", lambda r: _rec(r, "pallet_surface_estimates")), ("outcome", lambda r: r["outcome"]),
