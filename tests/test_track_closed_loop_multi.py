@@ -167,9 +167,13 @@ def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, con
     assert np.mean(est.valid[made]) >= 0.9
     assert rec.tilt_error_rms_deg is not None and rec.tilt_error_rms_deg < 0.1
     # the load rides the pallet: with the camera high at the pallet's side (it sees the deck's side
-    # strip at every height) nearly every estimate is checked, far from the load check's 0.2 deg limit
+    # strip at every height) nearly every estimate is checked while the pallet is carried (the
+    # check does not run once it rests: withdrawal), far from the load check's 0.2 deg limit
     if second == "guard":
-        assert rec.load_check_judged >= 0.9 * len(made) and rec.max_load_shift_deg < 0.2
+        t_withdraw = next(t for t, e in rec.events if e == "withdrawing")
+        carried = [k for k in made if est.frame_stamp[k] < t_withdraw]
+        assert len(carried) > 15 and rec.load_check_judged >= 0.9 * len(carried) and rec.max_load_shift_deg < 0.2
+        assert rec.load_check_wait_s == 0.0  # the check was never unable to judge
 
 
 @pytest.mark.slow

@@ -125,6 +125,19 @@ def test_frames_from_unknown_or_repeated_sensors_are_refused(rig):
         tracker.start_frames([])
 
 
+def test_the_sensors_points_reach_the_registration_mixed_not_one_sensor_first(rig):
+    """The registration's coarse stage takes the first ``coarse_num_points`` of a cloud as a
+    random sample: with the sensors' points in sensor order it was the mast camera's alone
+    (the pallet layer slid 3-6 deg off in the simulator once the pallet rested)."""
+    cfg, kin, sensors = rig
+    tracker = MultiSensorTracker(kin, sensors, **tracker_kwargs(cfg))
+    mast, other = np.zeros((2000, 3)), np.ones((1000, 3))
+    cloud = tracker._shuffled([mast, other])
+    assert cloud.shape == (3000, 3)
+    head = cloud[:1500, 0]  # what the coarse stage sees
+    assert 0.25 < head.mean() < 0.42  # a third of them the second sensor's, not none
+
+
 #: a 32-beam spinning LiDAR (45 deg vertical field, 0.35 deg steps, 1 cm range noise) on the chassis
 
 

@@ -396,7 +396,7 @@ class MultiSensorTracker(PalletTracker):
             if pts.shape[0]:
                 self._layer_keep[name] = kept.shape[0] / pts.shape[0]
             out.append(downsample(kept, p.num_points, self._rng))
-        return np.concatenate(out) if out else np.empty((0, 3))
+        return self._shuffled(out)
 
     def _recrop_distance(self) -> float:
         # the visibility and start-tines filters are placed at the guess: crop again around
@@ -444,8 +444,19 @@ class MultiSensorTracker(PalletTracker):
         if self._baselines:  # the residual check's yardstick: these sensors' own start fits
             rmse = math.sqrt(weighted / n_total) if n_total else float("nan")
             self._baseline = Baseline(rmse=rmse, fitness=float("nan"), num_points=n_total)
-        parts = [pts for _, pts in crops]
-        return np.concatenate(parts) if parts else np.empty((0, 3))
+        return self._shuffled([pts for _, pts in crops])
+
+    def _shuffled(self, parts: list[np.ndarray]) -> np.ndarray:
+        """The sensors' points as one cloud in random order: the registration's coarse stage
+        takes the first ``coarse_num_points``, which in sensor order were the reference
+        sensor's alone -- the mast camera's view of the deck's near edge, which cannot pin
+        the pallet layer's pitch: its fit slid 3-6 deg and 30-60 mm off in most frames once
+        the pallet rested (sweep-tall runs 9, 60; the frames dumped and registered again
+        offline: every one of them right with the points shuffled)."""
+        if not parts:
+            return np.empty((0, 3))
+        pts = np.concatenate(parts)
+        return pts[self._rng.permutation(pts.shape[0])]
 
     def _crops(self, source: "_Bundle", T_C_P_guess: np.ndarray, box_P, fractions: dict[str, float], n: int) -> list[tuple[str, np.ndarray]]:
         """Each frame's points (into C) in ``box_P`` (pallet frame) at the guess: up to ``n``
