@@ -334,11 +334,12 @@ class MultiSensorTracker(PalletTracker):
     def _resting_layer(self, bundle: "_Bundle", state: ForkState, estimate: TrackingEstimate, T_C_fork: np.ndarray,
                        T_C_P_pred: np.ndarray) -> TrackingEstimate:
         """Withdrawal after the load moved: the estimate is the pallet layer's fit with its
-        pitch and roll held at the resting pallet's prior (the prediction), for its position
-        (the drag check's). From a reversing truck the layer is mostly the deck's near edge,
-        whose free pitch fell into minima 3-6 deg and 30-60 mm off in half the frames at a
-        fitness of 0.99 (sweep-tall run 9): those fits were caught as too loose, and six in a
-        row halted a withdrawal that was going well."""
+        pitch and roll held at the resting pallet's prior (the prediction), for its position,
+        which is all the drag check uses. Seen from a reversing truck the layer is mostly the
+        deck's near edge, pitch its weakest direction: a free pitch fell into minima 3-6 deg
+        and 30-60 mm off in half the frames of sweep-tall run 9 (mostly the sensor-ordered
+        coarse stage, :meth:`_shuffled`), caught as too loose, and six in a row halted a
+        withdrawal that was going well."""
         p, layer, moved = self.pallet_layer_params, self._layer, self._watch.moved
         held = replace(self.registration, locked_dofs=tuple(sorted(set(self.registration.locked_dofs) | {"pitch", "roll"})))
         measured = self._measure_layer(bundle, T_C_P_pred)
