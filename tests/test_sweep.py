@@ -302,13 +302,16 @@ def test_the_report_counts_load_check_outcomes_by_whether_the_load_leaned(tmp_pa
     rows = [row(0, 0.0, "completed"), row(1, 0.0, "halted", load_halt, shift=0.3),
             row(2, 0.8, "completed", shift=0.8, err=0.08, surfaces=40, wait=1.5), row(3, 1.2, "completed", judged=0, shift=None, tilt=1.1, err=1.1),
             row(4, 0.5, "halted", "the pallet needs a fork tilt of -6.4 deg", surfaces=3),
-            row(5, 0.8, "halted", waited_out, err=0.3, wait=5.1, surfaces=2)]
+            row(5, 0.8, "halted", waited_out, err=0.3, wait=5.1, surfaces=2),
+            row(6, 0.0, "halted", "tracking could not start: cannot start tracking: the load check is required "
+                                  "(tracker.load_check_required) and cannot be built: ...", judged=0, shift=None, err=None)]
     text = report_markdown(read_meta(tmp_path), rows)
-    # lean 0: 2 runs, 1 completed (parallel), 1 halted by the load check; leaning: 4 runs, 2
+    # lean 0: 3 runs, 1 completed (parallel), 1 halted by the load check; leaning: 4 runs, 2
     # completed, 1 of them parallel (on the pallet's surfaces), one never judged and 1.1 deg off,
     # one halted after waiting 5.1 s for the check (two waited: median 3.3 s), two over 0.25 deg
     lines = {ln.split(" | ")[0]: ln for ln in text.splitlines() if ln.startswith(("| rides its pallet", "| leans |"))}
-    assert lines["| rides its pallet (lean 0)"] == "| rides its pallet (lean 0) | 2 | 1 | 1 | 0 | 1 | 0 | 0 | 0 | 0 | — | 0.05° | 0.05° | 0 | 0.20° | 0.30° |"
+    # (a start the required check refused is a halt for another reason, never judged)
+    assert lines["| rides its pallet (lean 0)"] == "| rides its pallet (lean 0) | 3 | 1 | 1 | 0 | 1 | 1 | 0 | 1 | 0 | — | 0.05° | 0.05° | 0 | 0.20° | 0.30° |"
     assert lines["| leans"] == "| leans | 4 | 2 | 1 | 3 | 1 | 1 | 0 | 1 | 2 | 3.30 s | 0.19° | 1.10° | 2 | 0.10° | 0.80° |"
     assert "### Load riding its pallet, halted by the load check (1)\n\n- run 1 " in text
     assert "### A valid estimate more than 0.25° off (2)\n\n- run 3 " in text and "- run 5 " in text

@@ -30,7 +30,8 @@ def _rec(row: Mapping[str, Any], key: str) -> Any:
 def halted_by_load_check(row: Mapping[str, Any]) -> bool:
     """Whether the controller halted on the load check (its reason names it)."""
     reason = _rec(row, "halt_reason") or row.get("halt_reason") or ""
-    return row.get("outcome") == "halted" and ("load: " in reason or "moved on the pallet" in reason or "load check" in reason)
+    return row.get("outcome") == "halted" and ("load: " in reason or "moved on the pallet" in reason
+                                               or "the load check could not judge" in reason)
 
 
 def _applies(rows: list[dict]) -> bool:
