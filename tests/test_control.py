@@ -425,3 +425,28 @@ def test_the_fork_stands_still_until_the_start_frames_state_has_settled():
     (st,) = seen  # started once, on the frame of the step the descent began
     assert st.stamp == pytest.approx(0.02 * first)
     assert abs(st.tilt - 0.5 * DEG) < 0.02 * DEG
+
+
+def test_with_several_sensors_the_start_waits_for_a_frame_from_each_at_most_the_camera_timeout():
+    """The start builds every sensor's reference and the load check from its frames: one
+    bundle without the guard camera (out at that moment) is not started on; a later one with
+    it is. A guard that never comes back: after ``camera_timeout`` the start takes what
+    there is (and the tracker says what it cannot build)."""
+    from dataclasses import replace as _replace
+    from types import SimpleNamespace
+
+    def bundle(t, with_guard):
+        mast = _replace(CAM(t), sensor="mast")
+        return _replace(mast, others=(_replace(CAM(t), sensor="guard"),) if with_guard else ())
+
+    for guard_back_at in (1.0, None):
+        ctl, tracker = make(FakeWorld(0.0), start_settle=0.6, camera_timeout=1.0)
+        tracker.sensors = (SimpleNamespace(name="mast"), SimpleNamespace(name="guard"))
+        started = []
+        tracker.start = lambda points, st: started.append(st.stamp)
+        for k in range(110):
+            t = 0.02 * k
+            with_guard = guard_back_at is not None and t >= guard_back_at
+            ctl.step(t, state(stamp=t), bundle(t, with_guard) if k % 5 == 0 else None)
+        expected = 1.0 if guard_back_at is not None else 1.7  # settle + camera_timeout, the next frame
+        assert started == [pytest.approx(expected)], started

@@ -171,14 +171,22 @@ class UnloadController(InputIntake, ResultHandling):
 
     def _ready_to_start(self, now: float, frame: Frame | None) -> bool:
         """Whether the descent may begin: ``start_settle`` s of truck states kept (the fork
-        standing still) and, when tracking, a camera frame in this step to start on (at
-        most ``camera_timeout`` longer: then the camera watchdog speaks)."""
+        standing still) and, when tracking, a camera frame in this step to start on, with
+        every sensor of a several-sensor tracker in it (the start builds each one's
+        reference and the load check from them: a guard camera out at that moment left the
+        check unbuildable, sweep-tall run 108). At most ``camera_timeout`` longer: then the
+        start takes what there is and the watchdogs speak."""
         p = self.params
         if p.start_settle <= 0:
             return True
         if self.history.span < p.start_settle:
             return False
-        return self.runner is None or frame is not None or now - self.mem.t0 > p.start_settle + p.camera_timeout
+        if self.runner is None or now - self.mem.t0 > p.start_settle + p.camera_timeout:
+            return True
+        if frame is None:
+            return False
+        configured = {s.name for s in getattr(self.tracker, "sensors", ())}  # MultiSensorTracker's
+        return configured <= {frame.sensor, *(o.sensor for o in frame.others)}
 
     def halt(self, now: float, reason: str) -> ForkCommand:
         """Stop for a reason found outside the controller (a truck fault bit, Ctrl-C): zero
