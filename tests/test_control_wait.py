@@ -34,7 +34,7 @@ def test_the_fork_stands_still_while_the_load_check_cannot_judge_and_goes_on_aft
     cmd = ctl.step(1.04, state(), CAM(1.04))
     assert cmd.phase is Phase.LOWERING and cmd.lift_velocity < 0
     assert any(e.startswith("the load check judges again after 1.0 s") for _, e in ctl.events)
-    assert ctl.mem.waited_s == pytest.approx(1.0, abs=0.03)
+    assert load_check_wait(ctl.events, 1.04) == pytest.approx(1.0, abs=0.03)  # the record reads it off the events
 
 
 def test_a_load_check_that_never_judges_again_halts_after_the_timeout():

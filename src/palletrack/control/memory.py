@@ -48,7 +48,6 @@ class Memory:
     invalid_frames: int = 0
     unjudged_since: float | None = None  # waiting for the load check to judge since (controller time)
     unjudged_reason: str | None = None  # the last unjudged estimate's reason
-    waited_s: float = 0.0  # total time stopped waiting for it
     load_moved: bool = False  # an estimate of the pallet's own surfaces came (the load moved on it)
     estimate: TrackingEstimate | None = None  # newest valid estimate
     estimate_stamp: float = -math.inf  # its frame's stamp

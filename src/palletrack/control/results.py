@@ -84,7 +84,6 @@ class ResultHandling:
             return None
         m.invalid_frames = 0
         if m.unjudged_since is not None:
-            m.waited_s += now - m.unjudged_since
             self._event(now, f"{WAIT_END} after {now - m.unjudged_since:.1f} s: going on")
             m.unjudged_since = None
         if est.surfaces == "pallet" and not m.load_moved:
