@@ -282,7 +282,7 @@ def tall_load_study(quick: bool) -> int:
     kin = make_kinematics(cfg)
     p = cfg.pallet
     cam_intr = make_camera(cfg)
-    base = tracker_kwargs(cfg)
+    base = {**tracker_kwargs(cfg), "tall_load": None}  # the crop and the checks on tall loads: the tall-load rule off
     fixed = {**base, "crop_settings": replace(base["crop_settings"], adaptive=False), "integrity": IntegrityParams(enabled=False)}
     adaptive = {**base, "integrity": IntegrityParams(enabled=False)}
     variants = {"fixed crop (before)": fixed, "adaptive crop": adaptive, "adaptive crop + integrity": base}

@@ -60,7 +60,8 @@ def sensor_study(quick: bool) -> int:
             cells, row = [], {"load_m": H, "fork_m": h0}
             for label, names in sets.items():
                 order = [s for n in names for s in sensors if s.name == n]
-                tracker = MultiSensorTracker(kin, order, **tracker_kwargs(cfg))
+                # the fit of pallet and load on a rigid load: the tall-load rule off
+                tracker = MultiSensorTracker(kin, order, **{**tracker_kwargs(cfg), "tall_load": None})
                 try:
                     tracker.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
                 except ValueError as exc:
@@ -129,7 +130,9 @@ def lean_study(quick: bool) -> int:
                 clouds = sensor_clouds(kin, sensors, casters, pallet, frames, leaning_load(lm, math.radians(lean), len(frames)))
                 row, cells = {"load": label, "lean_deg": lean, "fork_m": h0}, []
                 for name, names in sets.items():
-                    tr = MultiSensorTracker(kin, [s for n in names for s in sensors if s.name == n], **tracker_kwargs(cfg))
+                    # what each set makes of a lean, the check optional (the tall-load rule off)
+                    tr = MultiSensorTracker(kin, [s for n in names for s in sensors if s.name == n],
+                                            **{**tracker_kwargs(cfg), "tall_load": None})
                     tr.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
                     errs, invalid, caught, shifts = [], 0, None, []
                     for k in range(1, len(frames)):

@@ -35,7 +35,6 @@ def test_with_several_sensors_the_start_waits_for_a_frame_from_each_at_most_the_
     it is. A guard that never comes back: after ``camera_timeout`` the start takes what
     there is (and the tracker says what it cannot build)."""
     from dataclasses import replace as _replace
-    from types import SimpleNamespace
 
     def bundle(t, with_guard):
         mast = _replace(CAM(t), sensor="mast")
@@ -43,7 +42,7 @@ def test_with_several_sensors_the_start_waits_for_a_frame_from_each_at_most_the_
 
     for guard_back_at in (1.0, None):
         ctl, tracker = make(FakeWorld(0.0), start_settle=0.6, camera_timeout=1.0)
-        tracker.sensors = (SimpleNamespace(name="mast"), SimpleNamespace(name="guard"))
+        ctl.sensors = ("mast", "guard")
         started = []
         tracker.start = lambda points, st: started.append(st.stamp)
         for k in range(110):

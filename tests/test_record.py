@@ -289,6 +289,10 @@ def test_a_bag_of_several_sensors_replays_its_bundles_of_frames(recorded_two, tm
     assert s["updates"] >= int(np.sum(np.isfinite(est.valid)))
     assert all(r.replayed_valid for r in report.rows)
     assert s["error_rms_replayed_deg"] < 0.1
-    # the reference camera alone, when asked: another tracker on the same frames
-    alone = replay_bag(path, overrides=["sensors=[]"], workdir=tmp_path, fresh=True).summary()
+    # the reference camera alone, when asked: another tracker on the same frames; by default it
+    # does not start on a 1.2 m load (it cannot check it for a lean), with the rule off it does
+    refused = replay_bag(path, overrides=["sensors=[]"], workdir=tmp_path, fresh=True)
+    assert refused.summary()["updates"] == 0 and "load_check_required_above_m" in str(refused.start_errors)
+    alone = replay_bag(path, overrides=["sensors=[]", "tracker.load_check_required_above_m=null"], workdir=tmp_path,
+                       fresh=True).summary()
     assert alone["mode"] == "frames" and alone["updates"] == s["updates"]

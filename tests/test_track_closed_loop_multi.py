@@ -152,9 +152,13 @@ def test_a_frozen_or_stale_other_sensor_is_left_out_and_a_frame_riding_along_aga
     ("tall-carton-1.8", TWO_SENSORS, "chassis"), ("tall-carton-1.5", MAST_LIDAR, "lidar"), ("tall-carton-1.2", MAST_GUARD, "guard"),
 ])
 def test_tall_load_with_mast_and_a_chassis_sensor_unloads_without_drag(name, config, second):
+    """A rigid tall load. The chassis depth camera and the LiDAR at the pallet's front cannot
+    build the load check on it (a lean would go unseen: the test below), so by default they
+    do not start; let start, they unload it on the fit of pallet and load."""
     from palletrack.experiments.runner import run_scenario
 
-    r = run_scenario(load_config(config), name)
+    accept = [] if second == "guard" else ["tracker.load_check_required_above_m=null"]
+    r = run_scenario(load_config(config), name, extra_overrides=accept)
     rec = r.record
     # physics truth, not the controller's claim
     assert rec.outcome == "completed", rec.outcome_reason
@@ -185,7 +189,8 @@ def test_tall_load_with_a_miscalibrated_chassis_camera_unloads_without_drag():
     from palletrack.experiments.runner import run_scenario
 
     r = run_scenario(load_config(TWO_SENSORS), "tall-carton-1.8", extra_overrides=[
-        'sim.faults.sensors={"chassis": {"rpy_error_deg": [0, 1.0, 0], "xyz_error_m": [0.01, 0, 0]}}'])
+        'sim.faults.sensors={"chassis": {"rpy_error_deg": [0, 1.0, 0], "xyz_error_m": [0.01, 0, 0]}}',
+        "tracker.load_check_required_above_m=null"])
     rec = r.record
     assert rec.drag_mm <= 5.0
     assert rec.outcome == "completed", rec.outcome_reason
@@ -197,7 +202,7 @@ def test_tall_load_keeps_tracking_when_the_mast_camera_drops_out():
     from palletrack.experiments.runner import run_scenario
 
     r = run_scenario(load_config(TWO_SENSORS), "tall-carton-1.5",
-                     extra_overrides=["sim.faults.camera_dropout_s=[2.0, 2.6]"])
+                     extra_overrides=["sim.faults.camera_dropout_s=[2.0, 2.6]", "tracker.load_check_required_above_m=null"])
     rec = r.record
     assert rec.drag_mm <= 5.0
     assert rec.outcome == "completed" or (rec.outcome == "halted" and rec.halt_reason)
@@ -225,8 +230,12 @@ def test_a_carton_leaning_on_its_pallet_is_unloaded_on_the_pallets_own_surfaces_
     assert abs(guard.final_true_relative_tilt_deg) <= 0.25
     assert guard.max_tilt_error_deg < 0.10 and guard.pallet_surface_estimates >= 30 and guard.invalid_estimates == 0
     assert any("the load moved on its pallet" in e for _, e in guard.events)
-    # the mast camera alone cannot see the lean: its estimates follow the load, and it finishes
-    # with the fork about 1 deg off the pallet while its estimate says parallel
+    # the mast camera alone cannot see the lean, so by default it does not start on a load this tall
     alone = run_scenario(load_config(), "tall-carton-lean").record
-    assert abs(alone.final_true_relative_tilt_deg) > 0.5 and abs(alone.final_estimated_relative_tilt_deg) < 0.25
-    assert alone.max_tilt_error_deg > 0.5
+    assert alone.outcome == "halted" and "load_check_required_above_m" in alone.halt_reason and alone.drag_mm < 0.5
+    # let start, its estimates follow the load, and it finishes with the fork about 1 deg off
+    # the pallet while its estimate says parallel; so does the chassis camera at the pallet's front
+    for config in (None, TWO_SENSORS):
+        r = run_scenario(load_config(config), "tall-carton-lean", extra_overrides=["tracker.load_check_required_above_m=null"]).record
+        assert abs(r.final_true_relative_tilt_deg) > 0.5 and abs(r.final_estimated_relative_tilt_deg) < 0.25, config
+        assert r.max_tilt_error_deg > 0.5

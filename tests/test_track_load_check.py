@@ -25,7 +25,7 @@ from palletrack.synthetic import (
 )
 from palletrack.synthetic.scene import load_model
 from palletrack.tracking import MultiSensorTracker, SensorFrame, pallet_layer_params, tracker_kwargs
-from palletrack.tracking.pallet_layer import LoadFootprint
+from palletrack.tracking.pallet_layer import LoadCheckUnavailable, LoadFootprint
 
 from test_track_multi import CHASSIS, MAST, PRESETS
 
@@ -54,9 +54,9 @@ def _leaning(rig, load, lean_deg, start_height=0.3, n=8, size=(1.0, 1.0, 1.0), f
     return frames, sensor_clouds(kin, sensors, casters, pallet, frames, bodies), leans
 
 
-def _track(rig, frames, clouds, names, use=None):
+def _track(rig, frames, clouds, names, use=None, **changes):
     cfg, kin, sensors = rig
-    tracker = MultiSensorTracker(kin, [s for n in names for s in sensors if s.name == n], **tracker_kwargs(cfg))
+    tracker = MultiSensorTracker(kin, [s for n in names for s in sensors if s.name == n], **{**tracker_kwargs(cfg), **changes})
     tracker.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
     out = []
     for k in range(1, len(frames)):
@@ -85,8 +85,11 @@ def test_the_load_footprint_drops_what_stands_on_the_deck_and_keeps_the_deck_aro
 @pytest.mark.parametrize("start_height", [pytest.param(0.3, marks=pytest.mark.slow), pytest.param(0.8, marks=pytest.mark.slow), 1.4])
 def test_with_the_guard_camera_a_leaning_load_is_tracked_on_the_pallets_own_surfaces_within_a_tenth_degree(rig, start_height):
     frames, clouds, leans = _leaning(rig, "box", 1.0, start_height=start_height, size=(1.0, 1.0, 1.2))
-    # the mast camera alone: its view of the pallet cannot pin the pallet's pitch apart from the load
-    mast, alone = _track(rig, frames, clouds, ["mast"])
+    # the mast camera alone: its view of the pallet cannot pin the pallet's pitch apart from the
+    # load, so by default it does not start on this tall a load; let start, it is wrong
+    with pytest.raises(LoadCheckUnavailable, match="pin its pitch"):
+        _track(rig, frames, clouds, ["mast"])
+    mast, alone = _track(rig, frames, clouds, ["mast"], tall_load=None)
     assert mast.pallet_layer.reference is None and "pin its pitch" in mast.pallet_layer.reason
     assert max(abs(_tilt_error_deg(e, f)) for e, f in zip(alone, frames[1:]) if e.valid) > 0.9
     # with the camera high on the chassis: once the joint fit leans off the pallet's own
@@ -163,8 +166,8 @@ def test_once_the_load_moved_the_resting_pallet_is_tracked_on_its_own_surfaces_p
 def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     """The load sways 1 deg at one frame only: that frame's estimate is the pallet's own
     surfaces', the ones after it are fits of pallet and load again, and so is a frame the
-    load check cannot judge (the guard camera silent): only failures in a row make the load
-    count as moved."""
+    load check cannot judge (the guard camera silent; the check not required: the tall-load
+    rule off): only failures in a row make the load count as moved."""
     cfg, kin, sensors = rig
     p = cfg.pallet
     noise = DepthNoise.like_simulator(cfg)
@@ -174,26 +177,27 @@ def test_one_failed_load_check_alone_does_not_count_the_load_as_moved(rig):
     box = load_model(p.length_m, p.width_m, "box", (1.0, 1.0, 1.2))
     upright, swayed = leaning_load(box, 0.0, 2)[0], leaning_load(box, math.radians(1.0), 2)[1]
     clouds = sensor_clouds(kin, sensors, casters, pallet, frames, [swayed if k == 3 else upright for k in range(len(frames))])
-    _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast"] if k == 7 else ["mast", "guard"])
+    _, est = _track(rig, frames, clouds, ["mast", "guard"], use=lambda k: ["mast"] if k == 7 else ["mast", "guard"], tall_load=None)
     assert est[2].valid and est[2].surfaces == "pallet" and abs(_tilt_error_deg(est[2], frames[3])) < 0.10
     assert all(e.valid and e.surfaces == "pallet and load" for k, e in enumerate(est) if k != 2), [e.reason for e in est]
     assert est[6].sensors == ("mast",) and not np.isfinite(est[6].load_shift)  # not checked, and still used
 
 
 def test_a_required_load_check_that_cannot_judge_a_frame_makes_it_unjudged_not_a_guess(rig):
-    """With ``tracker.load_check_required`` a frame the check cannot judge (the guard camera
-    silent: the mast camera alone cannot tell a lean from a tilt) is invalid and
-    ``unjudged``, the same frame without the requirement is used; with the guard back the
-    estimates are valid and judged again. A rigid 1.2 m box, so the mast's fit is right: what
-    is tested is that nothing vouches for it."""
+    """With ``tracker.load_check_required``, or by default on a load over 1.0 m, a frame the
+    check cannot judge (the guard camera silent: the mast camera alone cannot tell a lean
+    from a tilt) is invalid and ``unjudged``; the same frame with neither is used; with the
+    guard back the estimates are valid and judged again. A rigid 1.2 m box, so the mast's
+    fit is right: what is tested is that nothing vouches for it."""
     from dataclasses import replace
 
     cfg, kin, sensors = rig
     frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=5, size=(1.0, 1.0, 1.2))
     pick = [s for n in ("mast", "guard") for s in sensors if s.name == n]
     use = ["mast", "guard"]
-    for required in (False, True):
-        t = MultiSensorTracker(kin, pick, pallet_layer=replace(pallet_layer_params(cfg), required=required), **tracker_kwargs(cfg))
+    for required, changes in (("", dict(tall_load=None)), ("tracker.load_check_required", dict(tall_load=None)), ("the load reaches 1.2", {})):
+        layer = replace(pallet_layer_params(cfg), required=required == "tracker.load_check_required")
+        t = MultiSensorTracker(kin, pick, pallet_layer=layer, **{**tracker_kwargs(cfg), **changes})
         t.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in use])
         est = [t.update_frames([SensorFrame(n, clouds[k][n], frames[k].state) for n in (use if k != 2 else ["mast"])])
                for k in range(1, 5)]
@@ -204,13 +208,14 @@ def test_a_required_load_check_that_cannot_judge_a_frame_makes_it_unjudged_not_a
             assert silent.valid and not silent.unjudged and not np.isfinite(silent.load_shift)
             continue
         assert not silent.valid and silent.unjudged, silent.reason
-        assert "load check (tracker.load_check_required) cannot judge" in silent.reason and "no frame from guard" in silent.reason
+        assert f"load check ({required}" in silent.reason and "cannot judge" in silent.reason and "no frame from guard" in silent.reason
 
 
 def test_a_required_load_check_that_cannot_be_built_stops_the_start(rig):
     """A load that covers the deck leaves the guard camera no pallet surface to check it by:
-    by default tracking starts and every estimate says the check cannot judge; with
-    ``tracker.load_check_required`` the start fails, naming why (the controller halts)."""
+    with the check not required (the tall-load rule off) tracking starts and every estimate
+    says the check cannot judge; with ``tracker.load_check_required``, or by default on this
+    1.2 m load, the start fails, naming why (the controller halts)."""
     from dataclasses import replace
 
     from palletrack.tracking.pallet_layer import LoadCheckUnavailable
@@ -219,16 +224,21 @@ def test_a_required_load_check_that_cannot_be_built_stops_the_start(rig):
     frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=3, size=(1.1, 1.1, 1.2))
     pick = [s for n in ("mast", "guard") for s in sensors if s.name == n]
     start = [SensorFrame(n, clouds[0][n], frames[0].state) for n in ("mast", "guard")]
-    lenient = MultiSensorTracker(kin, pick, **tracker_kwargs(cfg))
+    lenient = MultiSensorTracker(kin, pick, **{**tracker_kwargs(cfg), "tall_load": None})
     lenient.start_frames(start)
     assert lenient.pallet_layer.reference is None and "pallet's own surfaces" in lenient.pallet_layer.reason
     e = lenient.update_frames([SensorFrame(n, clouds[1][n], frames[1].state) for n in ("mast", "guard")])
     load = next(c for c in e.integrity.checks if c.name == "load")
     assert not load.applicable and load.note == lenient.pallet_layer.reason
-    strict = MultiSensorTracker(kin, pick, pallet_layer=replace(lenient.pallet_layer_params, required=True), **tracker_kwargs(cfg))
+    strict = MultiSensorTracker(kin, pick, pallet_layer=replace(lenient.pallet_layer_params, required=True),
+                                **{**tracker_kwargs(cfg), "tall_load": None})
     with pytest.raises(LoadCheckUnavailable, match=r"load check is required \(tracker.load_check_required\)") as exc:
         strict.start_frames(start)
     assert exc.value.reason == lenient.pallet_layer.reason and not strict.started
+    tall = MultiSensorTracker(kin, pick, **tracker_kwargs(cfg))
+    with pytest.raises(LoadCheckUnavailable, match=r"load check is required \(the load reaches 1.2\d m above the deck") as exc:
+        tall.start_frames(start)
+    assert exc.value.reason == lenient.pallet_layer.reason and not tall.started
     # the same view with a load that leaves the deck's side strip: the required check starts
     frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=2, size=(1.0, 1.0, 1.2))
     strict.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in ("mast", "guard")])

@@ -4,7 +4,9 @@ Tall loads (a 1.0 x 1.0 m box of 1.2-1.8 m) on issue 14's descent (the fork lowe
 and tilts to -3 deg while the pallet pivots on its far edge to -2.8 deg), simulator-like
 noise, rendered for every sensor by the synthetic ray caster; the surface is a bed whose
 near edge is flush with the pallet's near face, so the chassis camera sees the pallet's
-front from below it.
+front from below it. The loads ride their pallet rigidly: what is measured is the fit of
+pallet and load, so the trackers here accept tall loads without the load check
+(``tall_load=None``; by default they would not start, tests/test_track_load_check.py).
 """
 
 import math
@@ -46,7 +48,7 @@ def _descent(rig, load_height, start_height, n=8):
 def _run(rig, frames, clouds, names, drop=None):
     cfg, kin, sensors = rig
     order = [s for n in names for s in sensors if s.name == n] + [s for s in sensors if s.name not in names]
-    tracker = MultiSensorTracker(kin, order, **tracker_kwargs(cfg))
+    tracker = MultiSensorTracker(kin, order, **{**tracker_kwargs(cfg), "tall_load": None})
     tracker.start_frames([SensorFrame(n, clouds[0][n], frames[0].state) for n in names])
     out = []
     for k in range(1, len(frames)):

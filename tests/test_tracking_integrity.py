@@ -7,6 +7,9 @@
   its cases raises a false alarm).
 - The load's extent is measured at start; a top closer than the camera's minimum range is
   reported as not seen, and tracking stays accurate on what the camera did see.
+- With the defaults, one camera does not start on a load taller than
+  ``tracker.load_check_required_above_m`` or whose top it cannot see (a lean would go
+  unseen); the tests of the crop and the checks on tall loads switch that off.
 """
 
 from __future__ import annotations
@@ -53,7 +56,8 @@ def descent(height, start_height, num_frames, mode="pivot"):
 
 
 def tracker(**changes) -> PalletTracker:
-    kwargs = tracker_kwargs(CFG)
+    """The configured tracker, accepting tall loads (``tall_load=None``) unless told."""
+    kwargs = {**tracker_kwargs(CFG), "tall_load": None}
     if "adaptive" in changes:
         kwargs["crop_settings"] = replace(kwargs["crop_settings"], adaptive=changes.pop("adaptive"))
     kwargs.update(changes)
@@ -114,7 +118,7 @@ def test_the_load_extent_is_measured_at_start(load, height, expected):
     state = ForkState(reach=0.1, fork_height=0.5, tilt=0.0, limit_switch=True)
     model = box_model(height) if load == "box" else pallet_model(P.length_m, P.width_m, P.height_m, P.deck_thickness_m, load=load)
     frame = make_synthetic_camera(CFG, NOISE, seed=4).render(KIN.T_o_rgbd(state), model, KIN.T_o_pallet(state), [ground_plane()])
-    tr = make_tracker(CFG)
+    tr = tracker()
     tr.start(frame, state)
     ext = tr.load_extent
     assert ext.top_seen and ext.reason is None
@@ -146,6 +150,43 @@ def test_a_load_top_closer_than_the_minimum_range_is_reported_and_tracking_stays
     registered = [est.num_measured for est, _ in results]
     assert registered == sorted(registered, reverse=True) and registered[-1] < 0.8 * CFG.tracker.num_measured_points
     assert all(est.valid for est, _ in results) and max(abs(err) for _, err in results) <= 0.05
+
+
+def start_frame(model, fork_height):
+    state = ForkState(reach=0.1, fork_height=fork_height, tilt=0.0, limit_switch=True)
+    return make_synthetic_camera(CFG, NOISE, seed=4).render(KIN.T_o_rgbd(state), model, KIN.T_o_pallet(state), [ground_plane()]), state
+
+
+@pytest.mark.parametrize("height,fork_height,seen", [(1.2, 0.5, True), (1.0, 1.8, False)])
+def test_one_camera_does_not_start_on_a_load_that_may_be_tall(height, fork_height, seen):
+    """The defaults (``tracker.load_check_required_above_m`` = 1.0 m): a 1.2 m box, or a
+    1.0 m box whose top is closer to the camera than its range starts, could lean unseen;
+    the start is refused, naming the load and the way out. With the key null it starts."""
+    from palletrack.tracking.pallet_layer import LoadCheckUnavailable
+
+    frame, state = start_frame(box_model(height), fork_height)
+    tr = make_tracker(CFG)
+    with pytest.raises(LoadCheckUnavailable) as e:
+        tr.start(frame, state)
+    assert not tr.started
+    msg = str(e.value)
+    assert ("reaches 1.2" if seen else "top is not seen") in msg and "load_check_required_above_m: null" in msg
+    assert "mast-guard.yaml" in msg
+    tr = make_tracker(load_config(overrides=["tracker.load_check_required_above_m=null"]))
+    tr.start(frame, state)
+    assert tr.started and tr.load_extent.top_seen is seen
+
+
+@pytest.mark.parametrize("height", [None, 0.8])
+def test_one_camera_starts_on_loads_as_tall_as_the_papers_at_low_and_high_lifts(height):
+    """Loads as tall as the paper's (its cage: 0.8 m; the synthetic carton: 0.75 m) stay
+    under the limit and in view from a truck's deck (0.5 m) up to a 1.5 m bed."""
+    model = pallet_model(P.length_m, P.width_m, P.height_m, P.deck_thickness_m, load="carton") if height is None else box_model(height)
+    for fork_height in (0.5, 1.0, 1.5):
+        frame, state = start_frame(model, fork_height)
+        tr = make_tracker(CFG)
+        tr.start(frame, state)
+        assert tr.load_extent.top_seen and tr.load_extent.top < 0.9, (fork_height, tr.load_extent)
 
 
 # ----------------------------------------------------------------------------- a load that moved
@@ -190,7 +231,7 @@ def test_integrity_score_is_the_worst_ratio_of_the_checks_that_could_judge():
 
 
 def test_an_invalid_frame_carries_no_passed_integrity():
-    tr = make_tracker(CFG)
+    tr = tracker()
     frames = descent(1.2, 0.8, 5)
     tr.start(frames[0].points_C, frames[0].state)
     est = tr.update(np.full((576, 640, 3), np.nan, dtype=np.float32), frames[1].state)

@@ -190,6 +190,12 @@ class TrackerConfig(ConfigModel):
     # true: a descent whose start view cannot build the load check (no sensor sees enough of
     # the pallet's own surfaces beside the load) does not start: tracking fails, naming why
     load_check_required: bool = False
+    # a load measured at start higher than this above the deck (or whose top is not seen)
+    # makes the check required as load_check_required does: a tall load can lean on its
+    # pallet, and the fit of pallet and load then follows it, valid and degrees off. The
+    # mast camera alone cannot build the check: such a start is refused with the reason.
+    # null: never (tracked on the fit of pallet and load at any height)
+    load_check_required_above_m: float | None = Field(default=1.0, gt=0.0)
 
     @model_validator(mode="after")
     def _min_le_num(self) -> "TrackerConfig":

@@ -2,7 +2,10 @@
 # right of the pallet and behind the mast's front, looking up at the pallet's front
 # (docs/tracker.md, "Several sensors"; the mount of tests/test_track_multi.py). The first
 # is the reference sensor.
-# Use: palletrack simulate tall-carton-1.8 --config src/palletrack/configs/mast-lidar.yaml
+# It cannot check a tall load for a lean (docs/tracker.md, "The load check"): a load over
+# tracker.load_check_required_above_m (1.0 m) is refused at start unless that key is null.
+# Use: palletrack simulate tall-carton-1.8 --config src/palletrack/configs/mast-lidar.yaml \
+#        --set tracker.load_check_required_above_m=null    # a rigid load, unchecked
 sensors:
   - name: mast
     kind: depth_camera

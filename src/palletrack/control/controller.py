@@ -33,6 +33,7 @@ needs no tracking (it logs estimates when it has a tracker).
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 
@@ -55,7 +56,9 @@ class UnloadController(InputIntake, ResultHandling):
     """The paper's unloading controller. ``step(now, state, frame) -> ForkCommand``.
 
     ``runner``: where tracking runs; default a :class:`ScheduledRunner` with the measured
-    compute time as latency (a truck uses a ``ThreadedRunner``).
+    compute time as latency (a truck uses a ``ThreadedRunner``). ``sensors``: the names of
+    the sensors whose frames the start waits for (:func:`make_controller`: the config's
+    ``sensors:``; empty: any frame).
     """
 
     adjusts_tilt = True
@@ -68,12 +71,14 @@ class UnloadController(InputIntake, ResultHandling):
         kinematics: TruckKinematics,
         tracker: TrackerLike | None,
         runner: TrackingRunner | None = None,
+        sensors: Sequence[str] = (),
     ):
         if self.needs_tracking and tracker is None and runner is None:
             raise ValueError(f"{type(self).__name__} needs a tracker")
         self.params = params
         self.kin = kinematics
         self.tracker = tracker
+        self.sensors = tuple(sensors)
         self._make_runner = (lambda: runner) if runner is not None else (
             (lambda: ScheduledRunner(tracker)) if tracker is not None else (lambda: None)
         )
@@ -185,8 +190,7 @@ class UnloadController(InputIntake, ResultHandling):
             return True
         if frame is None:
             return False
-        configured = {s.name for s in getattr(self.tracker, "sensors", ())}  # MultiSensorTracker's
-        return configured <= {frame.sensor, *(o.sensor for o in frame.others)}
+        return set(self.sensors) <= {frame.sensor, *(o.sensor for o in frame.others)}
 
     def halt(self, now: float, reason: str) -> ForkCommand:
         """Stop for a reason found outside the controller (a truck fault bit, Ctrl-C): zero
@@ -403,8 +407,9 @@ def make_controller(
 
         tracker = make_tracker(cfg)
     params = ControllerParams.from_config(cfg.controller)
+    sensors = tuple(s.name for s in cfg.sensors)
     if kind == "proposed":
-        return UnloadController(params, kin, tracker, runner)
+        return UnloadController(params, kin, tracker, runner, sensors)
     if kind == "none":
-        return NoTiltControl(params, kin, tracker, runner)
+        return NoTiltControl(params, kin, tracker, runner, sensors)
     raise ValueError(f"unknown controller {kind!r}: expected 'proposed' or 'none'")

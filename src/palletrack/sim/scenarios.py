@@ -183,9 +183,10 @@ register(Scenario(
 ))
 
 # --- tall loads (issue 14): carton stacks of 1.2, 1.5 and 1.8 m -----------------------------
-# The mast camera alone; with --config src/palletrack/configs/two-sensors.yaml the mast
-# camera and a chassis depth camera (docs/tracker.md, "Several sensors") both feed the
-# closed loop (sim.rig.RigFeed -> MultiSensorTracker).
+# The mast camera alone: by default it does not start on loads this tall (a lean would go
+# unseen: tracker.load_check_required_above_m); with --config src/palletrack/configs/mast-guard.yaml
+# the mast camera and a guard camera that can check the load (docs/tracker.md, "The load
+# check") both feed the closed loop (sim.rig.RigFeed -> MultiSensorTracker).
 for height in (1.2, 1.5, 1.8):
     register(Scenario(
         f"tall-carton-{height:g}",

@@ -125,6 +125,7 @@ def tracker_kwargs(cfg) -> dict:
             max_correction_rotation=t.max_correction,
         ),
         warm_start=t.warm_start,
+        tall_load=t.load_check_required_above_m,
         integrity=IntegrityParams(
             enabled=t.integrity_checks,
             max_rmse_ratio=t.integrity_max_rmse_ratio,

@@ -21,7 +21,9 @@ at that stamp (:class:`SensorFrame`):
   the chassis at its front, at low lifts), a second fit of those alone
   (:mod:`.pallet_layer`, :mod:`.load_watch`, steps in :mod:`.multi_load`): the ``"load"`` check; where the load leaned
   on the pallet the estimate is that fit's. An estimate the check must judge and cannot
-  (the load seen to move, or ``load_check_required``) is invalid with ``unjudged`` set.
+  (the load seen to move, ``load_check_required``, or a tall load: ``tall_load``) is
+  invalid with ``unjudged`` set; a start that must and cannot build the check raises
+  :class:`~.pallet_layer.LoadCheckUnavailable`.
 
 A sensor that sends no frame is named in ``TrackingEstimate.missing``; tracking goes on
 with the others. ``start`` / ``update`` (one cloud of the reference sensor) still work.
@@ -43,7 +45,7 @@ from .inputs import MalformedInput, as_points, check_pose, check_state
 from .integrity import Baseline, baseline_fit
 from .load_watch import LoadWatch
 from .multi_load import LoadCheckSteps
-from .pallet_layer import LoadCheckUnavailable, PalletLayer, PalletLayerParams
+from .pallet_layer import LoadCheckUnavailable, PalletLayer, PalletLayerParams, tall_load
 from .placement import Placement, measure_placement, nominal_placement
 from .reference import build_reference
 from .sensor_input import (
@@ -122,6 +124,7 @@ class MultiSensorTracker(LoadCheckSteps, PalletTracker):
         self._layer_fractions: dict[str, float] = {}
         self._layer_keep: dict[str, float] = {}  # per sensor: share of its layer points off the load's footprint, learnt
         self._watch = LoadWatch(self.pallet_layer_params)  # the load check's memory over the descent
+        self._required_by: str | None = None  # why the load check must judge every carried frame (None: it need not)
 
     @property
     def pallet_layer(self) -> PalletLayer | None:
@@ -159,13 +162,18 @@ class MultiSensorTracker(LoadCheckSteps, PalletTracker):
         T_C0_P = T_C0_fork @ placement.T_fork_pallet
         inputs = [self._input(f, T_C0_fork, state0, None) for f in frames]
         top, extent = c.above_top, None
-        if c.adaptive:
+        if c.adaptive or self.tall_load is not None:
             extents = []
             for i in inputs:
                 box_S = self._start_box_fork.expressed_in(i.T_S_fork, "S", check=False)
                 T_S_P = se3.invert(i.T_C_S) @ T_C0_P
                 extents.append(measure_load_extent(_crop(i, box_S), T_S_P, c.column_height, i.sensor.camera))
             extent = _highest(extents)
+        p = self.pallet_layer_params
+        required_by = "tracker.load_check_required" if p.required else tall_load(extent, self.tall_load)
+        if required_by is not None and not p.enabled:
+            raise LoadCheckUnavailable("it is switched off (tracker.load_check: false)", required_by)
+        if c.adaptive:
             top = extent.top + c.load_margin
         box_fork = self.kinematics.pallet_box_fork(top, c.below_top, c.margin)
         parts, held_out = [], {}
@@ -202,12 +210,13 @@ class MultiSensorTracker(LoadCheckSteps, PalletTracker):
         for i in inputs:  # what each camera saw at start: later points of material it did not see are dropped
             if i.sensor.camera is not None and i.frame.points.ndim == 3:
                 self._depth0[i.sensor.name] = np.array(i.frame.points[..., 2], dtype=np.float32)
-        if self.pallet_layer_params.enabled:
+        if p.enabled:
             layer = self._start_layer(inputs, ref, T_C0_fork)
-            if layer.reference is None and self.pallet_layer_params.required:
+            if layer.reference is None and required_by is not None:
                 self._reference = None  # not started
-                raise LoadCheckUnavailable(layer.reason)
+                raise LoadCheckUnavailable(layer.reason, required_by)
             self._layer = layer
+        self._required_by = required_by
         self._state0 = state0
         self._placement = placement
         self._pallet_pitch0 = se3.pitch(self.kinematics.T_o_fork(state0) @ placement.T_fork_pallet)

@@ -94,9 +94,9 @@ class LoadCheckSteps:
         if watch.moved is not None:
             # the load was seen to move on the pallet, and now nothing can tell them apart
             why = f"the load moved on the pallet ({watch.moved}); now {why}"
-        elif p.required:
+        elif self._required_by is not None:
             # a fit of pallet and load the check must judge and cannot: a lean now would go unseen
-            why = f"the load check (tracker.load_check_required) cannot judge this frame: {why}"
+            why = f"the load check ({self._required_by}) cannot judge this frame: {why}"
         else:
             return estimate
         # the controller stops the fork and waits for a frame the check can judge
@@ -118,43 +118,42 @@ class LoadCheckSteps:
             return TrackingEstimate.invalid(f"the load moved on the pallet ({moved}); now only {measured.shape[0]} points of the "
                                             "pallet's own surfaces in this frame", **_numbers(estimate))
         reg = register(layer.reference, measured, T_C_P_pred, held, T_C_P_pred)
-        numbers, rejected = gate_fit(reg, T_C_P_pred, self.gates, held.max_iterations, len(layer.reference))
         resting = "the pallet rests: its own surfaces, pitch and roll held at its prior"
-        if rejected is not None:
-            return replace(rejected, reason=f"the load moved on the pallet; {resting}: {rejected.reason}", surfaces="pallet")
         check = Check("pallet", float("nan"), float("nan"), applicable=False, note=resting)
-        out = self._estimate(reg.T_C_P, state, T_C_fork, Integrity.of((check,)), numbers, surfaces="pallet")
-        why = _imprecise(out, held.free_indices, self.max_pitch_std, self.max_z_std)
-        if why is None:
-            return out
-        return TrackingEstimate.invalid(f"the load moved on the pallet; {resting}: too imprecise: {why}", surfaces="pallet",
-                                        integrity=out.integrity, **_numbers(out))
+        return self._pallet_estimate(reg, held, T_C_P_pred, state, T_C_fork, check, f"the load moved on the pallet; {resting}")
 
     def _layer_estimate(self, fit: LayerFit, state: ForkState, T_C_fork: np.ndarray, T_C_P_pred: np.ndarray) -> TrackingEstimate:
         """The estimate from the pallet's own surfaces alone: the load moved on the pallet
         (or is moving), so the joint fit follows the load; the layer's fit passes the same
-        gates and the same precision limits as any fit."""
-        reg, p = fit.registration, self.pallet_layer_params
-        numbers, rejected = gate_fit(replace(reg, T_C_P=fit.T_C_P), T_C_P_pred, self.gates, self.registration.max_iterations,
-                                     len(self._layer.reference))
+        gates and the same precision limits as any fit, and a pitch std of at most
+        ``LAYER_ESTIMATE_STD_SHARE`` of the check's limit; short of that it is ``unjudged``
+        (nothing else can judge the pallet now: the controller waits for a better frame)."""
         moved = f"the load has moved on the pallet: the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off it"
-        if rejected is not None:
-            return replace(rejected, reason=f"{moved}; the pallet's own surfaces: {rejected.reason}", load_shift=fit.load_shift,
-                           surfaces="pallet")
-        limit = LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
+        limit = LAYER_ESTIMATE_STD_SHARE * self.pallet_layer_params.max_pitch_std
         check = Check("pallet", fit.pitch_std, limit,
                       note=f"{moved}; the estimate is the pallet's own surfaces' (pitch std {math.degrees(fit.pitch_std):.3f} deg, "
                       f"limit {math.degrees(limit):.3f})")
-        estimate = self._estimate(fit.T_C_P, state, T_C_fork, Integrity.of((check,)), numbers, load_shift=fit.load_shift,
-                                  surfaces="pallet")
-        why = _imprecise(estimate, self.registration.free_indices, self.max_pitch_std, self.max_z_std)
+        return self._pallet_estimate(replace(fit.registration, T_C_P=fit.T_C_P), self.registration, T_C_P_pred, state, T_C_fork,
+                                     check, f"{moved}; the pallet's own surfaces", unjudged=True, load_shift=fit.load_shift)
+
+    def _pallet_estimate(self, reg, params, T_C_P_pred: np.ndarray, state: ForkState, T_C_fork: np.ndarray, check: Check,
+                         what: str, *, unjudged: bool = False, **extra) -> TrackingEstimate:
+        """The estimate from a fit of the pallet layer (``reg``, solved with ``params``: its
+        free DoFs) with ``check`` as its integrity: the gates of any fit, then its precision
+        (the tracker's limits on the free DoFs), then ``check`` (a pitch std over its limit
+        fails it). ``what`` heads every reason; an imprecise fit is invalid, ``unjudged``
+        if asked."""
+        numbers, rejected = gate_fit(reg, T_C_P_pred, self.gates, params.max_iterations, len(self._layer.reference))
+        if rejected is not None:
+            return replace(rejected, reason=f"{what}: {rejected.reason}", surfaces="pallet", **extra)
+        estimate = self._estimate(reg.T_C_P, state, T_C_fork, Integrity.of((check,)), numbers, surfaces="pallet", **extra)
+        why = _imprecise(estimate, params.free_indices, self.max_pitch_std, self.max_z_std)
         if why is None and check.failed:
-            why = f"pitch std {math.degrees(fit.pitch_std):.3f} deg > {math.degrees(limit):.3f} deg"
+            why = f"pitch std {math.degrees(check.value):.3f} deg > {math.degrees(check.threshold):.3f} deg"
         if why is None:
             return estimate
-        # nothing else can judge the pallet now: the controller waits for a better frame
-        return TrackingEstimate.invalid(f"{moved}; the pallet's own surfaces too imprecise: {why}", integrity=estimate.integrity,
-                                        load_shift=fit.load_shift, surfaces="pallet", unjudged=True, **_numbers(estimate))
+        return TrackingEstimate.invalid(f"{what}: too imprecise: {why}", integrity=estimate.integrity, surfaces="pallet",
+                                        unjudged=unjudged, **extra, **_numbers(estimate))
 
     def _measure_layer(self, source: "_Bundle", T_C_P: np.ndarray) -> np.ndarray:
         """The frames' points of the pallet layer around the joint fit, off the load's footprint."""

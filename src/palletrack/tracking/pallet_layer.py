@@ -42,12 +42,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kinematics import OrientedBox, se3
+from .crop import LoadExtent
 from .integrity import Check
 from .observability import DOF_NAMES
 from .reference import Reference, build_reference
 from .registration import Registration, RegistrationParams
 
-__all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "LoadCheckUnavailable", "build_layer", "load_check"]
+__all__ = ["PalletLayerParams", "LoadFootprint", "PalletLayer", "LayerFit", "LoadCheckUnavailable", "tall_load", "build_layer", "load_check"]
 
 #: The update crop: the layer reference's footprint grown by this on every side (m).
 _BOX_MARGIN = 0.05
@@ -84,13 +85,29 @@ class PalletLayerParams:
 
 
 class LoadCheckUnavailable(ValueError):
-    """The load check is required (``tracker.load_check_required``) and the start view
-    cannot build it."""
+    """The load check is required and the start view cannot build it (tracking does not
+    start). ``required_by``: why it is required -- ``tracker.load_check_required``, or the
+    load measured tall at start (:func:`tall_load`)."""
 
-    def __init__(self, reason: str):
-        self.reason = reason
-        super().__init__(f"cannot start tracking: the load check is required (tracker.load_check_required) "
-                         f"and cannot be built: {reason}")
+    def __init__(self, reason: str, required_by: str = "tracker.load_check_required"):
+        self.reason, self.required_by = reason, required_by
+        super().__init__(f"cannot start tracking: the load check is required ({required_by}) and cannot be built: {reason}")
+
+
+def tall_load(extent: LoadExtent | None, limit: float | None) -> str | None:
+    """Why the load measured at ``start`` makes the load check required, or None: it
+    reaches higher than ``limit`` above the deck (``tracker.load_check_required_above_m``;
+    None: never), or its top is not seen, so it may. A tall load can lean on its pallet, and
+    the fit of pallet and load then follows the load: valid, well fitting and as wrong as
+    the lean (the mast camera alone: 0.94 deg off under a 1 deg lean, docs/tracker.md)."""
+    if limit is None or extent is None:
+        return None
+    what = f"over tracker.load_check_required_above_m = {limit:.2f} m: a tall load can lean on its pallet unseen"
+    if extent.top > limit:
+        return f"the load reaches {extent.top:.2f} m above the deck, {what}"
+    if not extent.top_seen:
+        return f"the load's top is not seen ({extent.reason}), so it may reach {what}"
+    return None
 
 
 @dataclass(frozen=True, eq=False)

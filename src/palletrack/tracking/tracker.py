@@ -24,6 +24,7 @@ from .estimate import TrackingEstimate
 from .extract import pallet_motion
 from .inputs import as_points, check_pose, check_state
 from .integrity import Baseline, IntegrityParams, baseline_fit, check_integrity
+from .pallet_layer import LoadCheckUnavailable, tall_load
 from .placement import Placement, PlacementParams, measure_placement, nominal_placement
 from .prediction import predict_pallet
 from .reference import Reference, build_reference
@@ -32,6 +33,12 @@ from .sampling import crop, sample_crop_with_share
 from .tines import off_tines
 
 __all__ = ["PalletTracker", "TrackerNotStarted", "TooFewPoints", "CropSettings", "Gates", "gate_fit"]
+
+
+#: Why one camera cannot check a tall load (:class:`PalletTracker`'s ``tall_load``).
+_ONE_CAMERA = ("one camera (the mast camera) sees too little of the pallet's own surfaces beside a load to check it; "
+               "add a sensor that sees the deck beside the load (src/palletrack/configs/mast-guard.yaml), or accept "
+               "tracking on the fit of pallet and load with tracker.load_check_required_above_m: null")
 
 
 class TrackerNotStarted(RuntimeError):
@@ -70,7 +77,10 @@ class PalletTracker:
     from the last valid estimate of the pallet on the fork (else from the fork-carried
     prediction alone, which is also the fallback when the warm start fails).
     ``placement``: how ``start`` measures the pallet's placement on the fork (None: take
-    the configured one).
+    the configured one). ``tall_load``: a load measured at ``start`` higher than this above
+    the deck (m; or whose top is not seen) needs the load check (:func:`.pallet_layer.tall_load`),
+    which one camera cannot build: ``start`` raises :class:`LoadCheckUnavailable` (None:
+    tracked on the fit of pallet and load, at any height).
     """
 
     def __init__(
@@ -87,6 +97,7 @@ class PalletTracker:
         warm_start: bool = True,
         integrity: IntegrityParams = IntegrityParams(),
         placement: PlacementParams | None = PlacementParams(),
+        tall_load: float | None = None,
     ):
         if min(num_points, num_measured_points) < gates.min_points:
             raise ValueError("num_points and num_measured_points must be >= gates.min_points")
@@ -100,6 +111,9 @@ class PalletTracker:
         self.gates = gates
         self.warm_start = warm_start
         self.integrity = integrity
+        if tall_load is not None and not tall_load > 0:
+            raise ValueError("tall_load must be > 0 (m) or None")
+        self.tall_load = tall_load
         c = crop_settings
         self._start_box_fork = kinematics.pallet_box_fork(c.column_height if c.adaptive else c.above_top, c.below_top, c.margin)
         self.placement_params = placement
@@ -143,7 +157,8 @@ class PalletTracker:
 
     @property
     def load_extent(self) -> LoadExtent | None:
-        """The load's extent measured at ``start`` (None before, or with a fixed crop)."""
+        """The load's extent measured at ``start`` (None before, or with a fixed crop and no
+        ``tall_load``)."""
         return self._load_extent
 
     @property
@@ -175,7 +190,7 @@ class PalletTracker:
         ``height_offset``, ``relative_tilt`` and ``relative_roll`` are measured against.
 
         Raises :class:`TooFewPoints` if the box holds fewer than ``gates.min_points`` valid
-        points, :class:`~palletrack.tracking.MalformedInput` (a ``ValueError``; a
+        points, :class:`LoadCheckUnavailable` for a tall load (``tall_load``), :class:`~palletrack.tracking.MalformedInput` (a ``ValueError``; a
         ``TypeError`` too for a wrong type or dtype) for a malformed cloud or state.
         """
         as_points(points_C)
@@ -191,9 +206,13 @@ class PalletTracker:
         T_C0_P = T_C0_fork @ placement.T_fork_pallet
         T_C0_boxes = T_C0_P @ se3.invert(kin.T_fork_pallet)  # the configured boxes, moved onto the pallet found
         box_C = self._start_box_fork.expressed_in(T_C0_boxes, "C")
-        top = c.above_top
-        if c.adaptive:
+        top, extent = c.above_top, None
+        if c.adaptive or self.tall_load is not None:
             extent = measure_load_extent(crop(points_C, box_C, self.camera), T_C0_P, c.column_height, self.camera)
+        required_by = tall_load(extent, self.tall_load)
+        if required_by is not None:
+            raise LoadCheckUnavailable(_ONE_CAMERA, required_by)
+        if c.adaptive:
             top = extent.top + c.load_margin
             box_C = kin.pallet_box_fork(top, c.below_top, c.margin).expressed_in(T_C0_boxes, "C")
         points_C0, _ = sample_crop_with_share(points_C, box_C, self.camera, self.num_points, self._rng, c.denoise, 4.0)
@@ -202,7 +221,7 @@ class PalletTracker:
             raise TooFewPoints(points_C0.shape[0], self.gates.min_points)
         ref = build_reference(points_C0, T_C0_P, T_C0_fork, self.registration)
         self._track_box_P = tracking_box(ref.bounds(), top, c.track_margin)
-        self._load_extent = extent if c.adaptive else None
+        self._load_extent = extent
         self._reference = ref
         if self.integrity.enabled:  # a second sample of the start frame, as an update would crop it
             second, _ = sample_crop_with_share(
