@@ -262,3 +262,56 @@ def test_the_layer_kept_at_start_is_smoothed_as_the_updates_crops_are(rig):
 
     raw = deck_scatter({"tracker.denoise_jump_m": 0.0})
     assert deck_scatter({}) < 0.75 * raw, raw  # 0.62 smoothed; 1.0 when the start kept raw points
+
+
+def test_the_layer_too_loose_to_take_over_from_a_joint_fit_it_disagrees_with_makes_neither_usable():
+    """The two fits apart beyond the layer's noise: a layer precise enough is the estimate; one
+    too loose to be (std over 0.75 of the check's 0.02 deg) leaves nothing usable (SUSPECT:
+    the joint fit may be following a lean; sweep-tall seed 15 run 36 had it valid and
+    0.36 deg off, the check 25 of that layer's sigmas wide), and does not count towards the
+    scatter of the frames where they agreed."""
+    from types import SimpleNamespace
+
+    from palletrack.tracking.load_watch import AGREE, SUSPECT, TAKE_OVER, LoadWatch
+    from palletrack.tracking.pallet_layer import PalletLayerParams
+
+    D = math.radians(1.0)
+    watch = LoadWatch(PalletLayerParams())
+    fit = lambda shift, std: SimpleNamespace(registration=SimpleNamespace(T_C_P=np.eye(4)), load_shift=shift * D,  # noqa: E731
+                                             raw_shift=shift * D, pitch_std=std * D)
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # the fits agree: +-0.01 deg, a precise layer
+        assert watch.verdict(fit(0.01 * rng.standard_normal(), 0.007), np.eye(4), np.eye(4)) == AGREE
+    spread = watch.spread()
+    assert 0 < spread < math.radians(0.02)
+    assert watch.verdict(fit(-0.12, 0.007), np.eye(4), np.eye(4)) == TAKE_OVER
+    assert watch.verdict(fit(-0.12, 0.016), np.eye(4), np.eye(4)) == SUSPECT
+    assert watch.verdict(fit(-0.03, 0.016), np.eye(4), np.eye(4)) == AGREE  # within the 0.05 deg takeover
+    fresh = LoadWatch(PalletLayerParams())
+    for s in (0.0, 0.01, -0.01, 0.005):
+        fresh.verdict(fit(s, 0.007), np.eye(4), np.eye(4))
+    assert fresh.verdict(fit(-0.5, 0.016), np.eye(4), np.eye(4)) == SUSPECT
+    assert fresh.spread() == 0.0 and len(fresh._agreed) == 4  # not counted as agreeing
+
+
+def test_a_suspect_frame_is_unjudged_not_the_joint_fit(rig, monkeypatch):
+    """The tracker's side of SUSPECT: the estimate is invalid and ``unjudged`` (the controller
+    waits), naming the shift and the layer's std; the next agreeing frame is valid again."""
+    from palletrack.tracking import load_watch
+
+    frames, clouds, _ = _leaning(rig, "box", 0.0, start_height=0.8, n=4, size=(1.0, 1.0, 1.2))
+    real = load_watch.LoadWatch.verdict
+    calls = []
+
+    def once_suspect(self, fit, a, b):
+        out = real(self, fit, a, b)
+        calls.append(out)
+        return load_watch.SUSPECT if len(calls) == 2 else out
+
+    monkeypatch.setattr(load_watch.LoadWatch, "verdict", once_suspect)
+    _, est = _track(rig, frames, clouds, ["mast", "guard"])
+    assert calls[1] == load_watch.AGREE  # a rigid load: only the patch makes it suspect
+    e = est[1]
+    assert not e.valid and e.unjudged and "beyond their noise, and their fit is too loose" in e.reason, e.reason
+    assert np.isfinite(e.load_shift)
+    assert est[0].valid and est[2].valid

@@ -4,7 +4,8 @@ and scatter against the joint fit, and whether the load has moved on the pallet.
 :class:`LoadWatch` is the :class:`~palletrack.tracking.multi.MultiSensorTracker`'s state for
 the ``"load"`` check (:mod:`.pallet_layer`): it chooses where each frame's layer fit starts,
 learns the layer's offset and scatter from the first frames where the two fits agree, says
-whether the layer takes over as the estimate, and latches "the load moved" after
+whether the layer takes over as the estimate (or the two disagree and neither can be
+used), and latches "the load moved" after
 ``latch_after`` failed checks in a row.
 """
 
@@ -18,7 +19,10 @@ from ..kinematics import se3
 from .integrity import Check
 from .pallet_layer import LayerFit, PalletLayerParams
 
-__all__ = ["LoadWatch", "LAYER_ESTIMATE_STD_SHARE"]
+__all__ = ["LoadWatch", "LAYER_ESTIMATE_STD_SHARE", "AGREE", "TAKE_OVER", "SUSPECT"]
+
+#: What :meth:`LoadWatch.verdict` makes of the joint fit against a usable layer fit.
+AGREE, TAKE_OVER, SUSPECT = "agree", "take over", "suspect"
 
 #: The pallet layer's fit is the estimate (the load moved) only with a pitch std up to this
 #: share of the one it may judge the load with: its errors ran to 6 of its sigmas (0.12 deg at
@@ -38,10 +42,14 @@ _MAX_OFFSET = math.radians(0.1)
 _TAKEOVER_SIGMAS = 5.0
 #: Nor is one within this many of the layer's scatter against the joint fit, measured over the
 #: first ``_SPREAD_FRAMES`` frames where they agreed: it grows with the truck state's noise
-#: (it moves one sensor's points against the other's), which the fit's own sigma does not see:
-#: at 1.3-1.4 mm of height and reach noise the layer taking over at 3-4 of it put a rigid
-#: load's worst valid estimate at 0.21 deg where the joint fit's own was 0.15 (sweep-tall run 10).
-_TAKEOVER_SPREADS = 5.0
+#: (it moves one sensor's points against the other's), which the fit's own sigma does not see.
+#: Below it the joint fit is the estimate, and it follows a lean fully: at 5 (0.15 deg at a
+#: 0.03 deg scatter), plus the layer's own drift over the descent (0.05 deg), sweep-tall
+#: run 76 had a valid estimate 0.263 deg off and run 133 0.251 deg; at 3, 0.16 and 0.12, the
+#: rigid runs of the highest state noise unchanged (runs 10, 32, 84, 104, 127: worst valid
+#: 0.12-0.20 deg either way; docs/tracker.md, "The load check"). (At 3-4, before the sensors'
+#: points were shuffled, run 10 had come out 0.21 deg where its joint fit's own was 0.15.)
+_TAKEOVER_SPREADS = 3.0
 _SPREAD_FRAMES = 10
 
 
@@ -87,22 +95,27 @@ class LoadWatch:
         if self._fails >= self.params.latch_after and self.moved is None:
             self.moved = check.note
 
-    def takes_over(self, fit: LayerFit, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray) -> bool:
-        """A usable layer ``fit`` seen: remember where it sat; True when it is the estimate
-        (the load moved, or the two fits disagree beyond the layer's own noise and the layer
-        is precise enough), else it counts towards the layer's offset and scatter.
+    def verdict(self, fit: LayerFit, T_C_P_joint: np.ndarray, T_C_fork: np.ndarray) -> str:
+        """A usable layer ``fit`` seen: remember where it sat, and say what it makes of the
+        joint fit: :data:`TAKE_OVER` (the load moved, or the two fits disagree beyond the
+        layer's own noise and the layer is precise enough to be the estimate),
+        :data:`SUSPECT` (they disagree beyond that noise, but the layer is too loose to be
+        the estimate: neither can be used), else :data:`AGREE` (the frame counts towards the
+        layer's offset and scatter).
 
         Before the offset is known, a shift up to that offset's bound may be the layer's own;
-        a layer too loose to be the estimate, or whose shift is within its own noise (its fit's
-        sigma, and its scatter against the joint fit while they agreed), leaves the joint fit
-        be (the check judges it)."""
+        within its own noise (its fit's sigma, and its scatter against the joint fit while they
+        agreed) the joint fit is the estimate (the check judges it)."""
         p = self.params
         self._T_joint_layer = se3.invert(T_C_P_joint) @ fit.registration.T_C_P
         self._T_fork_layer = se3.invert(T_C_fork) @ fit.registration.T_C_P
         calibrated = len(self._agreed) >= _OFFSET_FRAMES
         limit = max(p.takeover if calibrated else _MAX_OFFSET, _TAKEOVER_SIGMAS * fit.pitch_std, _TAKEOVER_SPREADS * self.spread())
-        if self.moved is not None or (abs(fit.load_shift) > limit and fit.pitch_std <= LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):
-            return True
+        apart = abs(fit.load_shift) > limit
+        if self.moved is not None or (apart and fit.pitch_std <= LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):
+            return TAKE_OVER
+        if apart:
+            return SUSPECT
         if len(self._agreed) < _SPREAD_FRAMES:
             self._agreed.append(fit.raw_shift)
-        return False
+        return AGREE

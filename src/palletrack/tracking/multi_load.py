@@ -16,7 +16,7 @@ import numpy as np
 from ..kinematics import ForkState, se3
 from .estimate import TrackingEstimate
 from .integrity import Check, Integrity
-from .load_watch import LAYER_ESTIMATE_STD_SHARE
+from .load_watch import LAYER_ESTIMATE_STD_SHARE, SUSPECT, TAKE_OVER
 from .pallet_layer import LayerFit, LoadFootprint, PalletLayer, build_layer, load_check
 from .prediction import predict_pallet
 from .registration import register
@@ -57,7 +57,9 @@ class LoadCheckSteps:
         the pallet layer registered from that fit (where the last layer fit sat relative to
         it), the load's verdict added; where the load has moved on the pallet (the layer and
         the joint fit more than ``takeover`` apart, or the load counted as moved) the
-        estimate is the layer's own fit (:meth:`_layer_estimate`). The pallet resting
+        estimate is the layer's own fit (:meth:`_layer_estimate`); where they disagree beyond
+        the layer's noise and the layer is too loose to be the estimate, neither is used
+        (``unjudged``: the controller waits). The pallet resting
         (``prior``: withdrawal), the check does not run: the joint fit is the estimate, or,
         once the load moved, the layer's fit for the pallet's position
         (:meth:`_resting_layer`)."""
@@ -85,9 +87,20 @@ class LoadCheckSteps:
         check = load_check(fit, p, None if fit is not None else why)
         watch.count(check)
         if fit is not None and fit.usable:
-            if watch.takes_over(fit, reg.T_C_P, T_C_fork):
+            verdict = watch.verdict(fit, reg.T_C_P, T_C_fork)
+            if verdict == TAKE_OVER:
                 return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
-            return replace(_with_check(estimate, check), load_shift=fit.load_shift)
+            estimate = replace(_with_check(estimate, check), load_shift=fit.load_shift)
+            if verdict == SUSPECT and estimate.valid:
+                # the joint fit may follow a lean the layer is too loose to be the estimate for
+                # (sweep-tall seed 15 run 36: valid and 0.36 deg off, its check 25 sigma wide)
+                limit = LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
+                return TrackingEstimate.invalid(
+                    f"the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off the pallet's own "
+                    f"surfaces, beyond their noise, and their fit is too loose to be the estimate (pitch std "
+                    f"{math.degrees(fit.pitch_std):.4f} deg > {math.degrees(limit):.4f} deg)",
+                    integrity=estimate.integrity, load_shift=fit.load_shift, unjudged=True, **_numbers(estimate))
+            return estimate
         estimate = _with_check(estimate, check)
         if not estimate.valid:
             return estimate
