@@ -123,7 +123,10 @@ class LoadCheckSteps:
         deck's near edge, pitch its weakest direction: a free pitch fell into minima 3-6 deg
         and 30-60 mm off in half the frames of sweep-tall run 9 (mostly the sensor-ordered
         coarse stage, :meth:`_shuffled`), caught as too loose, and six in a row halted a
-        withdrawal that was going well."""
+        withdrawal that was going well. With the points shuffled a free pitch works too
+        (runs 9 and 60 re-run at 47e814c: both complete, the same drag, 0.34 and 0.05 mm); held,
+        the resting estimates' pitch is the prior's (run 9's worst valid error 0.147 deg
+        against 0.191 free), and it is the simpler problem."""
         p, layer, moved = self.pallet_layer_params, self._layer, self._watch.moved
         held = replace(self.registration, locked_dofs=tuple(sorted(set(self.registration.locked_dofs) | {"pitch", "roll"})))
         measured = self._measure_layer(bundle, T_C_P_pred)
