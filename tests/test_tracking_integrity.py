@@ -177,6 +177,21 @@ def test_one_camera_does_not_start_on_a_load_that_may_be_tall(height, fork_heigh
     assert tr.started and tr.load_extent.top_seen is seen
 
 
+def test_with_a_fixed_crop_a_load_reaching_its_top_counts_as_not_seen():
+    """``adaptive_crop: false`` searches the column only up to the fixed crop's top (1.0 m):
+    a 1.5 m load reaches it, so its top is not seen and the start is refused; a 0.75 m
+    carton is under it and starts."""
+    from palletrack.tracking.pallet_layer import LoadCheckUnavailable
+
+    fixed = tracker(adaptive=False, tall_load=CFG.tracker.load_check_required_above_m)
+    frame, state = start_frame(box_model(1.5), 0.5)
+    with pytest.raises(LoadCheckUnavailable, match="top is not seen"):
+        fixed.start(frame, state)
+    frame, state = start_frame(pallet_model(P.length_m, P.width_m, P.height_m, P.deck_thickness_m, load="carton"), 0.5)
+    fixed.start(frame, state)
+    assert fixed.started and fixed.load_extent.top_seen
+
+
 @pytest.mark.parametrize("height", [None, 0.8])
 def test_one_camera_starts_on_loads_as_tall_as_the_papers_at_low_and_high_lifts(height):
     """Loads as tall as the paper's (its cage: 0.8 m; the synthetic carton: 0.75 m) stay

@@ -167,7 +167,7 @@ class MultiSensorTracker(LoadCheckSteps, PalletTracker):
             for i in inputs:
                 box_S = self._start_box_fork.expressed_in(i.T_S_fork, "S", check=False)
                 T_S_P = se3.invert(i.T_C_S) @ T_C0_P
-                extents.append(measure_load_extent(_crop(i, box_S), T_S_P, c.column_height, i.sensor.camera))
+                extents.append(measure_load_extent(_crop(i, box_S), T_S_P, self._column_height, i.sensor.camera))
             extent = _highest(extents)
         p = self.pallet_layer_params
         required_by = "tracker.load_check_required" if p.required else tall_load(extent, self.tall_load)

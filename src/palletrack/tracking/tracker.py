@@ -115,7 +115,10 @@ class PalletTracker:
             raise ValueError("tall_load must be > 0 (m) or None")
         self.tall_load = tall_load
         c = crop_settings
-        self._start_box_fork = kinematics.pallet_box_fork(c.column_height if c.adaptive else c.above_top, c.below_top, c.margin)
+        # the column searched at start: up to column_height (adaptive), else the fixed crop's
+        # top, where a load that reaches it counts as not seen (tall_load)
+        self._column_height = c.column_height if c.adaptive else c.above_top
+        self._start_box_fork = kinematics.pallet_box_fork(self._column_height, c.below_top, c.margin)
         self.placement_params = placement
         self.reset()
 
@@ -208,7 +211,7 @@ class PalletTracker:
         box_C = self._start_box_fork.expressed_in(T_C0_boxes, "C")
         top, extent = c.above_top, None
         if c.adaptive or self.tall_load is not None:
-            extent = measure_load_extent(crop(points_C, box_C, self.camera), T_C0_P, c.column_height, self.camera)
+            extent = measure_load_extent(crop(points_C, box_C, self.camera), T_C0_P, self._column_height, self.camera)
         required_by = tall_load(extent, self.tall_load)
         if required_by is not None:
             raise LoadCheckUnavailable(_ONE_CAMERA, required_by)
