@@ -16,7 +16,7 @@ import numpy as np
 from ..kinematics import ForkState, se3
 from .estimate import TrackingEstimate
 from .integrity import Check, Integrity
-from .load_watch import LAYER_ESTIMATE_STD_SHARE, SUSPECT, TAKE_OVER
+from .load_watch import AGREE, LAYER_ESTIMATE_STD_SHARE, TAKE_OVER
 from .pallet_layer import LayerFit, LoadFootprint, PalletLayer, build_layer, load_check
 from .prediction import predict_pallet
 from .registration import register
@@ -91,29 +91,28 @@ class LoadCheckSteps:
             if verdict == TAKE_OVER:
                 return self._layer_estimate(fit, state, T_C_fork, T_C_P_pred)
             estimate = replace(_with_check(estimate, check), load_shift=fit.load_shift)
-            if verdict == SUSPECT and estimate.valid:
-                # the joint fit may follow a lean the layer is too loose to be the estimate for
-                # (sweep-tall seed 15 run 36: valid and 0.36 deg off, its check 25 sigma wide)
-                limit = LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std
-                return TrackingEstimate.invalid(
-                    f"the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off the pallet's own "
-                    f"surfaces, beyond their noise, and their fit is too loose to be the estimate (pitch std "
-                    f"{math.degrees(fit.pitch_std):.4f} deg > {math.degrees(limit):.4f} deg)",
-                    integrity=estimate.integrity, load_shift=fit.load_shift, unjudged=True, **_numbers(estimate))
-            return estimate
-        estimate = _with_check(estimate, check)
-        if not estimate.valid:
-            return estimate
-        if watch.moved is not None:
-            # the load was seen to move on the pallet, and now nothing can tell them apart
-            why = f"the load moved on the pallet ({watch.moved}); now {why}"
-        elif self._required_by is not None:
-            # a fit of pallet and load the check must judge and cannot: a lean now would go unseen
-            why = f"the load check ({self._required_by}) cannot judge this frame: {why}"
+            if verdict == AGREE or not estimate.valid:
+                return estimate
+            # SUSPECT: the joint fit may follow a lean the layer is too loose to be the estimate
+            # for (sweep-tall seed 15 run 36: valid and 0.36 deg off, its check 25 sigma wide)
+            why = (f"the fit of pallet and load is pitched {math.degrees(fit.load_shift):+.2f} deg off the pallet's own "
+                   f"surfaces, beyond their noise, and their fit is too loose to be the estimate (pitch std "
+                   f"{math.degrees(fit.pitch_std):.4f} deg > {math.degrees(LAYER_ESTIMATE_STD_SHARE * p.max_pitch_std):.4f} deg)")
         else:
-            return estimate
+            estimate = _with_check(estimate, check)
+            if not estimate.valid:
+                return estimate
+            if watch.moved is not None:
+                # the load was seen to move on the pallet, and now nothing can tell them apart
+                why = f"the load moved on the pallet ({watch.moved}); now {why}"
+            elif self._required_by is not None:
+                # a fit of pallet and load the check must judge and cannot: a lean now would go unseen
+                why = f"the load check ({self._required_by}) cannot judge this frame: {why}"
+            else:
+                return estimate
         # the controller stops the fork and waits for a frame the check can judge
-        return TrackingEstimate.invalid(why, integrity=estimate.integrity, unjudged=True, **_numbers(estimate))
+        return TrackingEstimate.invalid(why, integrity=estimate.integrity, unjudged=True, load_shift=estimate.load_shift,
+                                        **_numbers(estimate))
 
     def _resting_layer(self, bundle: "_Bundle", state: ForkState, estimate: TrackingEstimate, T_C_fork: np.ndarray,
                        T_C_P_pred: np.ndarray) -> TrackingEstimate:
